@@ -1,0 +1,84 @@
+"""Group-generic sensor terms; each catalog file binds one to a group.
+
+The gyro group owns channels ``q, r``; the accelerometer group ``ay, az``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..vehicle import GROUPS
+from .base import Effect, Stage
+
+
+class Misalignment(Effect):
+    """Sensor axes rolled from the body axes by ``phi``.
+
+    Notes
+    -----
+    ``[a, b] -> [a cos phi + b sin phi, -a sin phi + b cos phi]``
+    """
+
+    stage = Stage.MISALIGNMENT
+    angle: str
+
+    def sense(self, y, x, xdot, p, ctx):
+        i, j = GROUPS[self.group]
+        phi = p[self.angle]
+        c, s = np.cos(phi), np.sin(phi)
+        a, b = y[i], y[j]
+        y = list(y)
+        y[i], y[j] = a * c + b * s, -a * s + b * c
+        return y
+
+
+class Scale(Effect):
+    """Scale-factor error: ``output = (1 + k) input`` on both channels of the group."""
+
+    stage = Stage.SCALE
+    factor: str
+
+    def sense(self, y, x, xdot, p, ctx):
+        k = p[self.factor]
+        return [v * (1.0 + k) if n in GROUPS[self.group] else v for n, v in enumerate(y)]
+
+
+class Dynamics(Effect):
+    """Second-order instrument on each channel of the group.
+
+    Notes
+    -----
+    ``z'' + 2 zeta wn z' + wn^2 z = wn^2 input`` (seed Eq. 5-7, the paper's
+    ``lambda = zeta wn``), in steady state with the motion at the first sample.
+    """
+
+    stage = Stage.DYNAMICS
+    wn: str
+    zeta: str
+
+    def natural(self, p):
+        return p[self.wn], p[self.zeta]
+
+
+class Delay(Effect):
+    """Pure time delay: ``output(t) = input(t - tau)``."""
+
+    stage = Stage.DELAY
+    tau: str
+
+    def delay(self, p):
+        return p[self.tau]
+
+
+class Bias(Effect):
+    """Constant offsets added to the group's two channels."""
+
+    stage = Stage.BIAS
+    offsets: tuple[str, str]
+
+    def sense(self, y, x, xdot, p, ctx):
+        i, j = GROUPS[self.group]
+        y = list(y)
+        y[i] = y[i] + p[self.offsets[0]]
+        y[j] = y[j] + p[self.offsets[1]]
+        return y

@@ -1,0 +1,233 @@
+"""Output-error fit: ``scipy.optimize.least_squares`` on the exact model.
+
+Weighting is maximum likelihood by default: the per-channel noise variances
+are estimated from the residuals and the fit is repeated until they settle
+(the relaxation algorithm of Iliff and Maine).  Explicit weights multiply the
+squared residuals instead, and the covariance then takes the sandwich form.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Mapping
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .effects.base import Stage
+from .errors import FitError, ParameterError
+from .model import Model
+from .parameters import ParameterSet
+from .predict import predict
+from .results import FitResult, channel_stats
+from .start import noise_floor, starting_values
+from .vehicle import CHANNELS, FlightData
+
+_SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes
+
+
+def parameters_for(model: Model, previous: ParameterSet | None = None) -> ParameterSet:
+    """The model's parameter set, taking values and status from ``previous``.
+
+    Names that ``previous`` does not have keep their defaults; this is how a
+    solution carries over when an effect is added or removed.
+    """
+    out = model.default_parameters()
+    if previous is None:
+        return out
+    for e in previous.entries:
+        if e.name not in out:
+            continue
+        if e.tie is None and out[e.name].tie is not None:
+            out = out.untied(e.name)
+        if e.tie is None:
+            lo, hi = out[e.name].declaration.bounds
+            out = out.with_value(e.name, min(max(e.value, lo), hi))
+            out = out.freed(e.name) if e.free else out.fixed(e.name)
+    return out.resolved()
+
+
+def ideal_sensor_model(model: Model) -> Model:
+    """The model without instrument dynamics and delays."""
+    return Model(e for e in model.effects
+                 if model.instances[model.effects.index(e)].stage not in (Stage.DYNAMICS, Stage.DELAY))
+
+
+def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
+        weights: Mapping[str, float] | None = None, keep=(), guess: bool = True,
+        max_passes: int = 8, max_evaluations: int = 200) -> FitResult:
+    """Fit ``model`` to ``data``.
+
+    Parameters
+    ----------
+    model : Model
+    data : FlightData
+    params : ParameterSet, optional
+        Starting values and status (default: the model's defaults).
+    weights : mapping, optional
+        Explicit weights ``{"q": 1, "r": 1, "ay": 1, "az": 1}`` on the squared
+        residuals; default is maximum likelihood.
+    keep : iterable of str
+        Parameters whose given values must not be replaced by data guesses.
+    guess : bool
+        Start from data-based guesses (and, for a model with instrument
+        dynamics or delays, from the ideal-sensor solution).
+    max_passes : int
+        Maximum noise-variance passes.
+    max_evaluations : int
+        Per pass, maximum model evaluations.
+
+    Returns
+    -------
+    FitResult
+    """
+    t0 = time.perf_counter()
+    params = model.default_parameters() if params is None else params
+    if set(params) != {p.name for p in model.declarations}:
+        raise ParameterError("parameter set does not belong to the model; use parameters_for()")
+    if not params.free_names:
+        raise FitError("no free parameter to fit")
+    warnings: list[str] = []
+    if guess:
+        params = starting_values(model, data, params, keep)
+        ideal = ideal_sensor_model(model)
+        if ideal.effects != model.effects:
+            first = _solve(ideal, data, parameters_for(ideal, params), weights, max_passes,
+                           max_evaluations, [])
+            start = {k: v for k, v in first.parameters.values().items()
+                     if k in params and params[k].tie is None and params[k].free and k not in keep}
+            params = params.with_values(_clip(params, start))
+    result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings)
+    return _timed(result, time.perf_counter() - t0)
+
+
+def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw) -> FitResult:
+    """Fit again from a previous solution (warm start, no data guesses)."""
+    model = model or result.model
+    t0 = time.perf_counter()
+    params = parameters_for(model, result.parameters)
+    out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
+                 kw.get("max_evaluations", 200), [])
+    return _timed(out, time.perf_counter() - t0)
+
+
+def _timed(result: FitResult, seconds: float) -> FitResult:
+    from dataclasses import replace
+    return replace(result, fit_seconds=seconds)
+
+
+def _clip(params: ParameterSet, values: Mapping[str, float]) -> dict:
+    out = {}
+    for k, v in values.items():
+        lo, hi = params[k].declaration.bounds
+        out[k] = min(max(v, lo), hi)
+    return out
+
+
+def _interior(x, lo, hi):
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return np.clip(x, lo + 1e-10 * span, hi - 1e-10 * span)
+
+
+def _solve(model, data, params, weights, max_passes, max_evaluations, warnings) -> FitResult:
+    names = params.free_names
+    P = len(names)
+    lo, hi = params.bounds()
+    x = _interior(params.vector(), lo, hi)
+    scale_y = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
+    floor = 1e-8 * scale_y + 1e-15
+    if weights is not None:
+        w = np.array([float(weights.get(c, 0.0)) for c in CHANNELS])
+        if np.any(w < 0) or not np.any(w > 0):
+            raise FitError("weights must be non-negative with at least one positive")
+        sig = np.where(w > 0, 1.0 / np.sqrt(np.where(w > 0, w, 1.0)), np.inf)
+        max_passes = 1
+    else:
+        sig = np.maximum(noise_floor(data.y), floor)
+
+    cache: dict = {}
+
+    def evaluate(v):
+        key = v.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = predict(model, params, data, v, jacobian=True)
+        return cache[key]
+
+    iterations = evaluations = passes = 0
+    res = None
+    settled = weights is not None
+    for passes in range(1, max_passes + 1):
+        inv = 1.0 / sig
+
+        def fun(v):
+            return ((evaluate(v).y - data.y) * inv).ravel()
+
+        def jac(v):
+            return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
+
+        try:
+            res = least_squares(fun, x, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
+                                ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
+        except ValueError as exc:
+            raise FitError(f"the model cannot be evaluated at the starting values ({exc}); "
+                           "give better guesses with --guess") from None
+        iterations += int(res.njev or 0)
+        evaluations += int(res.nfev)
+        x = res.x
+        if weights is not None:
+            break
+        e = evaluate(x).y - data.y
+        new = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), floor)
+        change = np.max(np.abs(np.log(new / sig)))
+        sig = new
+        if change < _SETTLED:
+            settled = True
+            break
+    if not settled:
+        warnings.append(f"noise variances still changing after {passes} passes")
+
+    pred = evaluate(x)
+    e = data.y - pred.y
+    R = np.mean(e ** 2, axis=0)
+    inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
+    Jw = pred.jac * inv[None, :, None]
+    A = np.einsum("kcp,kcq->pq", Jw, Jw)
+    B = np.einsum("kcp,c,kcq->pq", Jw, R * inv ** 2, Jw)
+    Ainv, unidentified = _pinv(A, names)
+    if unidentified:
+        warnings.append("the data do not identify: " + ", ".join(unidentified))
+    cov = Ainv @ B @ Ainv
+    sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
+    fitted = params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
+    at_bounds = [n for n, v, a, b in zip(names, x, lo, hi) if np.isclose(v, a) or np.isclose(v, b)]
+    if at_bounds:
+        warnings.append("at a bound: " + ", ".join(at_bounds))
+    converged = bool(res.status > 0 and np.all(np.isfinite(x)))
+    return FitResult(
+        model=model, parameters=fitted, covariance=cov, t=data.t, y=data.y,
+        prediction=pred.y, channels=channel_stats(data.y, e, np.where(np.isfinite(sig), sig, np.nan)),
+        converged=converged, iterations=iterations, evaluations=evaluations,
+        cost=float(res.cost), message=str(res.message), passes=passes,
+        weighting="explicit" if weights is not None else "ml", warnings=tuple(warnings))
+
+
+def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str]]:
+    """Inverse of the information matrix, by scaled eigen-decomposition.
+
+    Directions with eigenvalue below ``1e-12`` of the largest (after scaling
+    to unit diagonal) are not identified by the data; their parameters are
+    named and their variance comes out large rather than as a crash.
+    """
+    d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
+    As = A / np.outer(d, d)
+    w, U = np.linalg.eigh(As)
+    bad = w < 1e-12 * max(w.max(), 1e-300)
+    if not np.any(bad):
+        return np.linalg.inv(As) / np.outer(d, d), []
+    winv = np.where(bad, 0.0, 1.0 / np.where(bad, 1.0, w))
+    inv = (U * winv) @ U.T / np.outer(d, d)
+    weak = np.abs(U[:, bad]).max(axis=1) > 0.3
+    # unidentified directions: give them infinite variance along the null space
+    inv = inv + (U[:, bad] @ U[:, bad].T) / np.outer(d, d) * 1e30
+    return inv, [n for n, flag in zip(names, weak) if flag]

@@ -1,0 +1,249 @@
+"""Parameter declarations (structure) and parameter sets (values).
+
+A :class:`Parameter` is declared once, by the base model or by the effect
+that introduces it: default, physical bounds, unit and meaning.  Numbers that
+change (values, free or fixed, ties, fitted sigmas) live in a
+:class:`ParameterSet`, which is immutable: every change returns a new set.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Iterable, Iterator, Mapping
+
+import numpy as np
+
+from .errors import ParameterError
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """Declaration of one model parameter.
+
+    Parameters
+    ----------
+    name : str
+        Canonical name, as in physics.md (``Cma``, ``gyro_wn``...).
+    default : float
+        Value used when neither the data, the recording metadata nor the
+        user gives one.
+    bounds : tuple of float
+        Physical lower and upper bound (``-inf``/``inf`` for none).
+    unit : str
+        SI unit, ``"-"`` for dimensionless.
+    description : str
+        One-line meaning.
+    """
+
+    name: str
+    default: float
+    bounds: tuple[float, float]
+    unit: str
+    description: str
+
+    def __post_init__(self):
+        lo, hi = self.bounds
+        if not lo < hi:
+            raise ParameterError(f"parameter {self.name}: bounds {self.bounds} are empty")
+        if not lo <= self.default <= hi:
+            raise ParameterError(
+                f"parameter {self.name}: default {self.default} outside bounds {self.bounds}")
+
+
+@dataclass(frozen=True)
+class Tie:
+    """``value = factor * value[source]`` (the axisymmetric ties)."""
+
+    source: str
+    factor: float = 1.0
+
+    def __str__(self):
+        sign = "-" if self.factor < 0 else ""
+        mag = abs(self.factor)
+        return f"{sign}{'' if mag == 1 else f'{mag:g}*'}{self.source}"
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One parameter's value and status in a :class:`ParameterSet`."""
+
+    declaration: Parameter
+    value: float
+    free: bool = True
+    tie: Tie | None = None
+    sigma: float | None = None
+
+    @property
+    def name(self) -> str:
+        return self.declaration.name
+
+
+@dataclass(frozen=True)
+class ParameterSet(Mapping[str, Entry]):
+    """Values of a model's parameters, with free/fixed status and ties.
+
+    Behaves as a read-only mapping ``name -> Entry``.  The free vector
+    (what the optimiser moves) holds the free, untied parameters in
+    declaration order; tied parameters follow their source.
+    """
+
+    entries: tuple[Entry, ...]
+    _index: dict = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        index = {e.name: i for i, e in enumerate(self.entries)}
+        if len(index) != len(self.entries):
+            raise ParameterError("duplicate parameter names in a parameter set")
+        object.__setattr__(self, "_index", index)
+        for e in self.entries:
+            if e.tie is not None and e.tie.source not in index:
+                raise ParameterError(f"{e.name} is tied to unknown parameter {e.tie.source}")
+            if e.tie is not None and self.entries[index[e.tie.source]].tie is not None:
+                raise ParameterError(f"{e.name} is tied to {e.tie.source}, which is itself tied")
+
+    # -- construction -------------------------------------------------------
+    @classmethod
+    def from_declarations(cls, declarations: Iterable[Parameter],
+                          ties: Mapping[str, Tie] | None = None) -> "ParameterSet":
+        ties = ties or {}
+        entries = []
+        for p in declarations:
+            tie = ties.get(p.name)
+            entries.append(Entry(p, float(p.default), free=tie is None, tie=tie))
+        pset = cls(tuple(entries))
+        return pset.resolved()
+
+    # -- mapping protocol ---------------------------------------------------
+    def __getitem__(self, name: str) -> Entry:
+        try:
+            return self.entries[self._index[name]]
+        except KeyError:
+            raise KeyError(name) from None
+
+    def __iter__(self) -> Iterator[str]:
+        return (e.name for e in self.entries)
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    # -- queries ------------------------------------------------------------
+    @property
+    def free_names(self) -> tuple[str, ...]:
+        """Names of the parameters the optimiser moves, in order."""
+        return tuple(e.name for e in self.entries if e.free and e.tie is None)
+
+    def values(self) -> dict[str, float]:  # type: ignore[override]
+        """Plain ``name -> value`` dictionary (ties resolved)."""
+        return {e.name: e.value for e in self.entries}
+
+    def vector(self) -> np.ndarray:
+        """Free parameter values as an array."""
+        return np.array([self[n].value for n in self.free_names], dtype=float)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the free vector."""
+        names = self.free_names
+        lo = np.array([self[n].declaration.bounds[0] for n in names], dtype=float)
+        hi = np.array([self[n].declaration.bounds[1] for n in names], dtype=float)
+        return lo, hi
+
+    def expand(self, vector) -> dict:
+        """Map a free vector (real or complex) to all values, ties applied.
+
+        Returns a dict ``name -> value`` where free entries come from
+        ``vector`` (keeping its dtype and shape) and fixed ones are floats.
+        """
+        out: dict = {}
+        free = {n: i for i, n in enumerate(self.free_names)}
+        for e in self.entries:
+            if e.tie is None:
+                out[e.name] = vector[free[e.name]] if e.name in free else e.value
+        for e in self.entries:
+            if e.tie is not None:
+                out[e.name] = e.tie.factor * out[e.tie.source]
+        return out
+
+    # -- changes (each returns a new set) -----------------------------------
+    def _replace_entry(self, name: str, **changes) -> "ParameterSet":
+        if name not in self._index:
+            raise ParameterError(
+                f"unknown parameter {name!r}; this model has: {', '.join(self)}")
+        entries = list(self.entries)
+        entries[self._index[name]] = replace(entries[self._index[name]], **changes)
+        return ParameterSet(tuple(entries))
+
+    def resolved(self) -> "ParameterSet":
+        """Recompute tied values from their sources."""
+        entries = list(self.entries)
+        for i, e in enumerate(entries):
+            if e.tie is not None:
+                src = self[e.tie.source]
+                sigma = None if src.sigma is None else abs(e.tie.factor) * src.sigma
+                entries[i] = replace(e, value=e.tie.factor * src.value, sigma=sigma)
+        return ParameterSet(tuple(entries))
+
+    def with_value(self, name: str, value: float) -> "ParameterSet":
+        """Set a value (checked against the bounds); ties follow."""
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParameterError(f"{name} = {value} is not a finite number")
+        entry = self[name] if name in self._index else None
+        if entry is None:
+            return self._replace_entry(name, value=value)  # raises with the list
+        if entry.tie is not None:
+            raise ParameterError(
+                f"{name} is tied ({name} = {entry.tie}); free it to give it its own value")
+        lo, hi = entry.declaration.bounds
+        if not lo <= value <= hi:
+            raise ParameterError(
+                f"{name} = {value:g} is outside its bounds [{lo:g}, {hi:g}] "
+                f"({entry.declaration.unit})")
+        return self._replace_entry(name, value=value).resolved()
+
+    def with_values(self, values: Mapping[str, float]) -> "ParameterSet":
+        out = self
+        for k, v in values.items():
+            out = out.with_value(k, v)
+        return out
+
+    def fixed(self, name: str, value: float | None = None) -> "ParameterSet":
+        """Fix a parameter at ``value`` (or its current value); a tie is released."""
+        out = self.untied(name)
+        if value is not None:
+            out = out.with_value(name, value)
+        return out._replace_entry(name, free=False)
+
+    def freed(self, name: str) -> "ParameterSet":
+        """Free a parameter; a tied one is released from its tie."""
+        return self.untied(name)._replace_entry(name, free=True)
+
+    def untied(self, name: str) -> "ParameterSet":
+        """Release a tie, keeping the current value."""
+        return self._replace_entry(name, tie=None) if self[name].tie is not None else self
+
+    def with_sigmas(self, sigmas: Mapping[str, float]) -> "ParameterSet":
+        out = self
+        for k, s in sigmas.items():
+            out = out._replace_entry(k, sigma=float(s))
+        return out.resolved()
+
+    def merged(self, other: "ParameterSet") -> "ParameterSet":
+        """Take values (not status) from ``other`` for the names both have."""
+        out = self
+        for e in other.entries:
+            if e.name in self._index and self[e.name].tie is None:
+                lo, hi = self[e.name].declaration.bounds
+                out = out._replace_entry(e.name, value=min(max(e.value, lo), hi))
+        return out.resolved()
+
+    def restricted(self, names: Iterable[str]) -> "ParameterSet":
+        """The subset of entries named (ties to dropped sources are released)."""
+        keep = set(names)
+        entries = []
+        for e in self.entries:
+            if e.name in keep:
+                if e.tie is not None and e.tie.source not in keep:
+                    e = replace(e, tie=None, free=False)
+                entries.append(e)
+        return ParameterSet(tuple(entries))

@@ -1,0 +1,134 @@
+"""Exact propagation of piecewise-constant linear systems, with sensitivities.
+
+Over one sample interval the augmented state ``Z`` (vehicle, instrument
+states, constant 1) obeys ``Z' = M Z`` with ``M`` constant, so
+``Z(t + h) = expm(M h) Z(t)``.  The sensitivity ``S_j = dZ/dtheta_j`` obeys
+``S_j' = M S_j + E_j Z`` with ``E_j = dM/dtheta_j``, whose exact step is::
+
+    S_j(t + h) = expm(M h) S_j(t) + L(M h, E_j h) Z(t)
+
+where ``L`` is the Frechet derivative of the matrix exponential.  Only its
+action on the vector ``Z(t)`` is needed; it comes from the Taylor series of
+the block matrix ``[[F, dF], [0, F]]`` applied to ``[0; Z]``, vectorised
+over all samples and parameters.  Intervals whose spectral radius times
+length exceeds one are split into ``2**s`` equal sub-steps.
+
+All functions here are batched over a leading sample axis and contain no
+per-sample Python work except the two unavoidable recurrences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_TOL = 1e-17
+_MAX_TERMS = 40
+
+
+def substeps(rho_h: np.ndarray) -> np.ndarray:
+    """Number of halvings ``s`` so that ``rho h / 2**s <= 1``."""
+    rho_h = np.asarray(rho_h, dtype=float)
+    s = np.ceil(np.log2(np.maximum(rho_h, 1.0)))
+    return s.astype(int)
+
+
+def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``expm(F[k])`` for a stack of matrices, by Taylor series and squaring.
+
+    Parameters
+    ----------
+    F : ndarray, shape (K, n, n)
+    s : ndarray of int, shape (K,)
+        Halvings per matrix (see :func:`substeps`).
+    """
+    K, n, _ = F.shape
+    scale = np.ldexp(1.0, -s)[:, None, None]
+    f = F * scale
+    out = np.broadcast_to(np.eye(n), F.shape).copy()
+    term = out.copy()
+    for k in range(1, _MAX_TERMS):
+        term = term @ f / k
+        out += term
+        if np.max(np.abs(term)) <= _TOL * np.max(np.abs(out)):
+            break
+    smax = int(s.max()) if K else 0
+    for i in range(smax):
+        sel = s > i
+        out[sel] = out[sel] @ out[sel]
+    return out
+
+
+def _action_once(f, df, v, dv, cols):
+    """One Taylor pass of ``expm`` of ``[[f, df], [0, f]]`` on ``[dv; v]``."""
+    b = v.copy()
+    a = dv.copy()
+    sum_b = b.copy()
+    sum_a = a.copy()
+    ref = np.max(np.abs(v)) + np.max(np.abs(dv)) + 1e-300
+    for k in range(1, _MAX_TERMS):
+        a = np.einsum("kij,kjp->kip", f, a)
+        if df is not None:
+            a[:, :, cols] += np.einsum("kpij,kj->kip", df, b)
+        a /= k
+        b = np.einsum("kij,kj->ki", f, b) / k
+        sum_a += a
+        sum_b += b
+        if max(np.max(np.abs(a)), np.max(np.abs(b))) <= _TOL * ref:
+            break
+    return sum_b, sum_a
+
+
+def expm_action(F, dF, v, dv, cols, s):
+    """``w = expm(F) v`` and its derivative, batched over samples.
+
+    Parameters
+    ----------
+    F : ndarray, shape (K, n, n)
+    dF : ndarray, shape (K, Q, n, n), or None
+        Derivatives of ``F`` with respect to the parameters ``cols``.
+    v : ndarray, shape (K, n)
+    dv : ndarray, shape (K, n, P)
+        Derivative of ``v`` with respect to all P parameters.
+    cols : ndarray of int, shape (Q,)
+        Which of the P parameters ``dF`` belongs to.
+    s : ndarray of int, shape (K,)
+        Halvings: the step is taken as ``2**s`` equal sub-steps.
+
+    Returns
+    -------
+    w : ndarray, shape (K, n)
+    dw : ndarray, shape (K, n, P)
+        ``L(F, dF_j) v + expm(F) dv_j``.
+    """
+    scale = np.ldexp(1.0, -s)
+    f = F * scale[:, None, None]
+    df = None if dF is None else dF * scale[:, None, None, None]
+    w, dw = _action_once(f, df, v, dv, cols)
+    smax = int(s.max()) if s.size else 0
+    if smax:
+        reps = np.left_shift(1, s)
+        for i in range(1, int(reps.max())):
+            sel = np.nonzero(reps > i)[0]
+            w[sel], dw[sel] = _action_once(
+                f[sel], None if df is None else df[sel], w[sel], dw[sel], cols)
+    return w, dw
+
+
+def recur(Phi: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    """``z[k+1] = Phi[k] @ z[k]``: the state recurrence over all samples."""
+    K = Phi.shape[0]
+    z = np.empty((K + 1,) + z0.shape)
+    z[0] = z0
+    for k in range(K):
+        z[k + 1] = Phi[k] @ z[k]
+    return z
+
+
+def recur_affine(Phi: np.ndarray, g: np.ndarray, S0: np.ndarray) -> np.ndarray:
+    """``S[k+1] = Phi[k] @ S[k] + g[k]``: the sensitivity recurrence."""
+    K = Phi.shape[0]
+    S = np.empty((K + 1,) + S0.shape)
+    S[0] = S0
+    for k in range(K):
+        S[k + 1] = Phi[k] @ S[k] + g[k]
+    return S

@@ -1,0 +1,175 @@
+"""Named result objects of a fit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model import Model
+from .parameters import ParameterSet
+from .vehicle import CHANNEL_UNITS, CHANNELS
+
+
+@dataclass(frozen=True)
+class ChannelStats:
+    """Residual statistics of one measurement channel.
+
+    Attributes
+    ----------
+    rms : float
+        Residual root-mean-square (channel unit).
+    fit_percent : float
+        ``100 (1 - |e| / |y - mean(y)|)``: 100 is a perfect match.
+    sigma : float
+        Noise standard deviation the fit weighted the channel with.
+    """
+
+    rms: float
+    fit_percent: float
+    sigma: float
+
+
+def channel_stats(y: np.ndarray, e: np.ndarray, sigma) -> dict[str, ChannelStats]:
+    out = {}
+    for c, name in enumerate(CHANNELS):
+        dev = np.linalg.norm(y[:, c] - y[:, c].mean())
+        fit = 100.0 * (1.0 - np.linalg.norm(e[:, c]) / dev) if dev > 0 else float("nan")
+        out[name] = ChannelStats(float(np.sqrt(np.mean(e[:, c] ** 2))), float(fit), float(sigma[c]))
+    return out
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Outcome of an output-error fit.
+
+    Attributes
+    ----------
+    model : Model
+    parameters : ParameterSet
+        Fitted values, with Cramer-Rao standard deviations on the free ones.
+    covariance : ndarray (P, P)
+        Of the free parameters, in ``free_names`` order.
+    t, y, prediction : ndarray
+        Sample times, measurements and model outputs, shapes (N,), (N, 4), (N, 4).
+    channels : dict
+        ``q, r, ay, az`` -> :class:`ChannelStats`.
+    converged : bool
+    iterations : int
+        Jacobian evaluations over all passes (Gauss-Newton iterations).
+    evaluations : int
+        Model evaluations over all passes.
+    cost : float
+        Final ``0.5 sum (e/sigma)^2``.
+    message : str
+        The optimiser's reason for stopping.
+    passes : int
+        Noise-variance passes (maximum likelihood) or 1 (explicit weights).
+    weighting : str
+        ``"ml"`` or ``"explicit"``.
+    """
+
+    model: Model
+    parameters: ParameterSet
+    covariance: np.ndarray
+    t: np.ndarray
+    y: np.ndarray
+    prediction: np.ndarray
+    channels: dict
+    converged: bool
+    iterations: int
+    evaluations: int
+    cost: float
+    message: str
+    passes: int
+    weighting: str
+    fit_seconds: float = 0.0
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def free_names(self) -> tuple[str, ...]:
+        return self.parameters.free_names
+
+    @property
+    def residuals(self) -> np.ndarray:
+        return self.y - self.prediction
+
+    @property
+    def correlation(self) -> np.ndarray:
+        d = np.sqrt(np.clip(np.diag(self.covariance), 0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = self.covariance / np.outer(d, d)
+        return np.where(np.isfinite(c), c, 0.0)
+
+    @property
+    def samples(self) -> int:
+        return int(self.t.size)
+
+    def value(self, name: str) -> float:
+        return self.parameters[name].value
+
+    def sigma(self, name: str) -> float | None:
+        return self.parameters[name].sigma
+
+    def to_dict(self) -> dict:
+        """The ``spinfit fit --json`` object."""
+        params = {}
+        for e in self.parameters.entries:
+            params[e.name] = {
+                "value": e.value,
+                "sigma": e.sigma,
+                "free": e.name in self.free_names,
+                "unit": e.declaration.unit,
+            }
+            if e.tie is not None:
+                params[e.name]["tied"] = str(e.tie)
+        corr = self.correlation
+        return {
+            "parameters": params,
+            "channels": {k: {"rms": v.rms, "fit_percent": v.fit_percent, "sigma": v.sigma,
+                             "unit": CHANNEL_UNITS[k]} for k, v in self.channels.items()},
+            "effects": list(self.model.effects),
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "evaluations": self.evaluations,
+            "cost": self.cost,
+            "message": self.message,
+            "weighting": self.weighting,
+            "passes": self.passes,
+            "samples": self.samples,
+            "span": [float(self.t[0]), float(self.t[-1])],
+            "correlation": {"names": list(self.free_names),
+                            "matrix": [[round(float(v), 6) for v in row] for row in corr]},
+            "fit_seconds": self.fit_seconds,
+            "warnings": list(self.warnings),
+        }
+
+    def report(self) -> str:
+        """Human-readable summary."""
+        lines = [f"model: {self.model}",
+                 f"span: {self.t[0]:.4f} - {self.t[-1]:.4f} s, {self.samples} samples; "
+                 f"{'converged' if self.converged else 'NOT converged'} after {self.iterations} "
+                 f"iterations ({self.passes} {'noise pass' if self.passes == 1 else 'noise passes'}, "
+                 f"{self.weighting} weights, {self.fit_seconds * 1e3:.1f} ms): {self.message}",
+                 "", f"{'parameter':<20}{'value':>14}{'sigma':>12}{'sigma %':>9}  unit"]
+        for e in self.parameters.entries:
+            if e.name in self.free_names:
+                rel = abs(e.sigma / e.value) * 100 if e.sigma is not None and e.value else float("nan")
+                lines.append(f"{e.name:<20}{e.value:>14.6g}{e.sigma:>12.3g}{rel:>8.2f}%  {e.declaration.unit}")
+        fixed = [e for e in self.parameters.entries if e.name not in self.free_names]
+        if fixed:
+            lines.append("fixed or tied: " + ", ".join(
+                f"{e.name}={e.value:.6g}" + (f" (= {e.tie})" if e.tie else "") for e in fixed))
+        lines += ["", f"{'channel':<8}{'rms':>12}{'fit %':>9}  unit"]
+        for k, v in self.channels.items():
+            lines.append(f"{k:<8}{v.rms:>12.4g}{v.fit_percent:>9.2f}  {CHANNEL_UNITS[k]}")
+        corr = self.correlation
+        names = self.free_names
+        high = [(names[i], names[j], corr[i, j]) for i in range(len(names))
+                for j in range(i + 1, len(names)) if abs(corr[i, j]) > 0.95]
+        if high:
+            lines.append("")
+            lines.append("highly correlated: " + ", ".join(f"{a}/{b} {c:+.3f}" for a, b, c in high))
+        for w in self.warnings:
+            lines.append(f"warning: {w}")
+        return "\n".join(lines)

@@ -1,0 +1,141 @@
+"""Starting values from the data, so that no user has to guess numbers.
+
+The coefficients come from an equation-error regression (Klein & Morelli,
+ch. 5): the measured rates are differentiated after smoothing, the
+accelerometers give the incidence angles through the force equations, and
+the moment equations are then linear in the coefficients.  The initial state
+comes from the first samples.  The instruments' lag biases these values,
+which only have to lie in the output-error fit's basin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from .model import Model
+from .parameters import ParameterSet
+from .vehicle import FlightData
+
+
+def noise_floor(y: np.ndarray) -> np.ndarray:
+    """Per-channel white-noise standard deviation estimated from the data.
+
+    Fourth differences remove any smooth signal (a sinusoid of ``w dt``
+    rad per sample is attenuated by ``(w dt)^4``) and leave ``70 sigma^2`` of
+    white noise; a median-based estimate ignores spikes.
+
+    Parameters
+    ----------
+    y : ndarray (N, C)
+    """
+    y = np.asarray(y, dtype=float)
+    if y.shape[0] < 8:
+        return np.zeros(y.shape[1])
+    d4 = np.diff(y, n=4, axis=0)
+    mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0) * 1.4826
+    return mad / np.sqrt(70.0)
+
+
+def _smooth(y: np.ndarray, t: np.ndarray):
+    n = t.size
+    window = int(min(31, max(5, n // 8)))
+    window -= 1 - window % 2
+    if n <= window:
+        return y, np.gradient(y, t, axis=0)
+    ys = savgol_filter(y, window, 3, axis=0)
+    return ys, np.gradient(ys, t, axis=0)
+
+
+def equation_error(data: FlightData, params: ParameterSet) -> dict[str, float]:
+    """Coefficient guesses from a regression on the equations of motion.
+
+    Returns only what the data determine: ``Cza`` from the force equations,
+    then the free ones of ``Cma, Cmq, Cm0, Cn0`` from the moment equations.
+    """
+    veh = data.vehicle
+    m, I, Ix, d, S = veh.mass, veh.inertia_lateral, veh.inertia_roll, veh.diameter, veh.ref_area
+    ys, yd = _smooth(data.y, data.t)
+    q, r, ay, az = ys.T
+    qd, rd = yd[:, 0], yd[:, 1]
+    V, qbar, p = data.V, data.qbar, data.p
+    qS = qbar * S
+    cy, cz = m * ay / qS, m * az / qS
+    out: dict[str, float] = {}
+
+    # force equations:  (1/Cza) [(V cz)' + p V cy] = V q + az ;  (1/Cza) [(V cy)' - p V cz] = -V r + ay
+    dVcz = np.gradient(V * cz, data.t)
+    dVcy = np.gradient(V * cy, data.t)
+    reg = np.concatenate([dVcz + p * V * cy, dVcy - p * V * cz])
+    lhs = np.concatenate([V * q + az, -V * r + ay])
+    kappa = float(reg @ lhs / (reg @ reg)) if reg @ reg > 0 else 0.0
+    lo, hi = params["Cza"].declaration.bounds if "Cza" in params else (-np.inf, np.inf)
+    if kappa != 0 and lo < 1 / kappa < min(hi, 0):
+        out["Cza"] = 1.0 / kappa
+    cza = out.get("Cza", params["Cza"].value)
+    alpha, beta = cz / cza, cy / cza
+
+    # moment equations, ties Cnb = -Cma, Cnr = Cmq
+    lq = (qd - (I - Ix) / I * p * r) * I / (qS * d)
+    lr = (rd - (Ix - I) / I * p * q) * I / (qS * d)
+    n = data.n
+    zero, one = np.zeros(n), np.ones(n)
+    columns = {
+        "Cma": (alpha, -beta),
+        "Cmq": (q * d / (2 * V), r * d / (2 * V)),
+        "Cm0": (one, zero),
+        "Cn0": (zero, one),
+    }
+    lhs = np.concatenate([lq, lr])
+    unknown = []
+    for name, (cq, cr) in columns.items():
+        col = np.concatenate([cq, cr])
+        if name in params and name in params.free_names:
+            unknown.append((name, col))
+        elif name in params:
+            lhs = lhs - params[name].value * col
+    if unknown:
+        X = np.column_stack([c for _, c in unknown])
+        coef, *_ = np.linalg.lstsq(X, lhs, rcond=None)
+        for (name, _), value in zip(unknown, coef):
+            lo, hi = params[name].declaration.bounds
+            if np.isfinite(value) and lo < value < hi:
+                out[name] = float(value)
+    if "Cma" in out and out["Cma"] >= 0:   # a statically unstable guess diverges; keep the default
+        del out["Cma"]
+    return out
+
+
+def initial_state(data: FlightData, params: ParameterSet) -> dict[str, float]:
+    """``v0, w0, q0, r0`` from the first samples (smoothed)."""
+    veh = data.vehicle
+    ys, _ = _smooth(data.y, data.t)
+    q, r, ay, az = ys[0]
+    qS = data.qbar[0] * veh.ref_area
+    V = data.V[0]
+    cy0 = params["Cy0"].value if "Cy0" in params else 0.0
+    cz0 = params["Cz0"].value if "Cz0" in params else 0.0
+    w = V * (veh.mass * az / qS - cz0) / params["Cza"].value
+    v = V * (veh.mass * ay / qS - cy0) / params["Cyb"].value
+    return {"v0": float(v), "w0": float(w), "q0": float(q), "r0": float(r)}
+
+
+def starting_values(model: Model, data: FlightData, params: ParameterSet,
+                    keep=()) -> ParameterSet:
+    """Fill the free parameters not named in ``keep`` with data-based guesses.
+
+    Parameters
+    ----------
+    model : Model
+    data : FlightData
+    params : ParameterSet
+        Current values; fixed parameters and those in ``keep`` stay as they are.
+    keep : iterable of str
+        Names whose values the user gave.
+    """
+    keep = set(keep)
+    free = set(params.free_names) - keep
+    guesses = {k: v for k, v in equation_error(data, params).items() if k in free}
+    out = params.with_values(guesses)
+    state = {k: v for k, v in initial_state(data, out).items() if k in free}
+    return out.with_values({k: v for k, v in state.items() if np.isfinite(v)})

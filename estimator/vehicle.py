@@ -1,0 +1,172 @@
+"""Vehicle constants, flight-condition histories and the data a fit works on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Mapping
+
+import numpy as np
+
+from .errors import DataError
+
+CHANNELS = ("q", "r", "ay", "az")
+"""Measurement channels, always in this order: gyros then accelerometers."""
+
+CHANNEL_UNITS = {"q": "rad/s", "r": "rad/s", "ay": "m/s^2", "az": "m/s^2"}
+
+GROUPS = {"gyro": (0, 1), "accel": (2, 3)}
+"""Instrument groups and the channel indices they own."""
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Mass properties and reference geometry.
+
+    Parameters
+    ----------
+    mass : float
+        Mass ``m`` (kg).
+    inertia_lateral : float
+        Pitch/yaw moment of inertia ``I`` (kg m^2).
+    inertia_roll : float
+        Roll moment of inertia ``Ix`` (kg m^2).
+    diameter : float
+        Reference diameter ``d`` (m).
+    ref_area : float
+        Reference area ``S`` (m^2).
+    """
+
+    mass: float
+    inertia_lateral: float
+    inertia_roll: float
+    diameter: float
+    ref_area: float
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise DataError(f"vehicle {f.name} = {v!r}: expected a positive number")
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, object]) -> "Vehicle":
+        """Build from a mapping of the recording-format keys (strings allowed)."""
+        names = [f.name for f in fields(cls)]
+        missing = [n for n in names if n not in d]
+        if missing:
+            raise DataError(f"vehicle is missing {', '.join(missing)} (expected keys: {', '.join(names)})")
+        values = {}
+        for n in names:
+            try:
+                values[n] = float(d[n])
+            except (TypeError, ValueError):
+                raise DataError(f"vehicle {n} = {d[n]!r} is not a number") from None
+        return cls(**values)
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class FlightHistory:
+    """Known inputs ``V(t)``, ``qbar(t)``, ``p(t)`` as knots, linearly interpolated.
+
+    Outside the knots the end values are held.
+    """
+
+    t: np.ndarray
+    V: np.ndarray
+    qbar: np.ndarray
+    p: np.ndarray
+
+    def __post_init__(self):
+        arrays = {k: np.atleast_1d(np.asarray(getattr(self, k), dtype=float))
+                  for k in ("t", "V", "qbar", "p")}
+        n = arrays["t"].size
+        for k, a in arrays.items():
+            if a.shape != (n,):
+                raise DataError(f"flight history {k} has {a.size} values, t has {n}")
+            if not np.all(np.isfinite(a)):
+                raise DataError(f"flight history {k} has non-finite values")
+            object.__setattr__(self, k, a)
+        if n > 1 and np.any(np.diff(arrays["t"]) <= 0):
+            raise DataError("flight history times must increase")
+        if np.any(arrays["V"] <= 0):
+            raise DataError("flight history V must be positive")
+
+    @classmethod
+    def constant(cls, V: float, qbar: float, p: float) -> "FlightHistory":
+        return cls(np.array([0.0]), np.array([V]), np.array([qbar]), np.array([p]))
+
+    def at(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(V, qbar, p)`` at times ``t``."""
+        t = np.asarray(t, dtype=float)
+        if self.t.size == 1:
+            ones = np.ones_like(t)
+            return self.V[0] * ones, self.qbar[0] * ones, self.p[0] * ones
+        return (np.interp(t, self.t, self.V), np.interp(t, self.t, self.qbar),
+                np.interp(t, self.t, self.p))
+
+
+@dataclass(frozen=True)
+class FlightData:
+    """What a fit works on: samples, measurements and conditions on one time grid.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Sample times (s), strictly increasing.
+    y : ndarray, shape (N, 4)
+        Measured ``q, r`` (rad/s) and ``ay, az`` (m/s^2).
+    V, qbar, p : ndarray, shape (N,)
+        Flight conditions at the sample times.
+    vehicle : Vehicle
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    V: np.ndarray
+    qbar: np.ndarray
+    p: np.ndarray
+    vehicle: Vehicle
+
+    def __post_init__(self):
+        t = np.asarray(self.t, dtype=float)
+        y = np.asarray(self.y, dtype=float)
+        n = t.size
+        if t.ndim != 1 or n < 2:
+            raise DataError(f"a fit needs at least 2 samples, got {n}")
+        if y.shape != (n, 4):
+            raise DataError(f"measurements have shape {y.shape}, expected ({n}, 4)")
+        if np.any(np.diff(t) <= 0):
+            raise DataError("sample times must increase strictly")
+        if not np.all(np.isfinite(y)):
+            raise DataError("measurements contain non-finite values")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "y", y)
+        for k in ("V", "qbar", "p"):
+            a = np.broadcast_to(np.asarray(getattr(self, k), dtype=float), (n,)).copy()
+            if not np.all(np.isfinite(a)):
+                raise DataError(f"flight condition {k} contains non-finite values")
+            object.__setattr__(self, k, a)
+        if np.any(self.V <= 0):
+            raise DataError("flight condition V must be positive")
+
+    @property
+    def n(self) -> int:
+        return self.t.size
+
+    def span(self, start: float | None = None, end: float | None = None) -> "FlightData":
+        """The samples with ``start <= t <= end``."""
+        lo = -np.inf if start is None else start
+        hi = np.inf if end is None else end
+        keep = (self.t >= lo) & (self.t <= hi)
+        if keep.sum() < 2:
+            raise DataError(
+                f"span [{lo:.3f}, {hi:.3f}] s holds {int(keep.sum())} samples; the data cover "
+                f"[{self.t[0]:.3f}, {self.t[-1]:.3f}] s")
+        return FlightData(self.t[keep], self.y[keep], self.V[keep], self.qbar[keep],
+                          self.p[keep], self.vehicle)
+
+    def with_y(self, y: np.ndarray) -> "FlightData":
+        return FlightData(self.t, y, self.V, self.qbar, self.p, self.vehicle)
