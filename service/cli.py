@@ -1,0 +1,65 @@
+"""``spinfit`` command line: one module per command under ``service/commands``.
+
+Every command module defines ``NAME``, ``HELP``, ``add_arguments(parser)``
+and ``run(args) -> int``.  Errors spinfit raises on purpose, and bad
+command-line input, print one line naming the problem and exit non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from estimator.errors import SpinfitError
+
+COMMANDS = ("simulate", "fit", "table1", "diagnose", "record", "repair", "replay", "serve", "demo")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, not the usage block
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="spinfit", description=(
+        "Instrument-aware aerodynamic identification of spinning vehicles from "
+        "rate-gyro and accelerometer telemetry."))
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"service.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"service.commands.{name}":
+                continue   # command not built yet
+            raise
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except SpinfitError as exc:
+        print(f"spinfit {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except FileNotFoundError as exc:
+        print(f"spinfit {args.command}: error: no such file: {exc.filename}", file=sys.stderr)
+        return 1
+    except (IsADirectoryError, PermissionError) as exc:
+        print(f"spinfit {args.command}: error: {exc.strerror}: {exc.filename}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"spinfit {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
