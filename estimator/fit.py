@@ -92,8 +92,8 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         params = starting_values(model, data, params, keep)
         ideal = ideal_sensor_model(model)
         if ideal.effects != model.effects:
-            first = _solve(ideal, data, parameters_for(ideal, params), weights, max_passes,
-                           max_evaluations, [])
+            first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
+                           max_evaluations, [], tol=1e-6)
             start = {k: v for k, v in first.parameters.values().items()
                      if k in params and params[k].tie is None and params[k].free and k not in keep}
             params = params.with_values(_clip(params, start))
@@ -129,7 +129,8 @@ def _interior(x, lo, hi):
     return np.clip(x, lo + 1e-10 * span, hi - 1e-10 * span)
 
 
-def _solve(model, data, params, weights, max_passes, max_evaluations, warnings) -> FitResult:
+def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
+           tol: float = 1e-9) -> FitResult:
     names = params.free_names
     P = len(names)
     lo, hi = params.bounds()
@@ -145,14 +146,22 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings) 
     else:
         sig = np.maximum(noise_floor(data.y), floor)
 
-    cache: dict = {}
+    outputs: dict = {}
+    full: dict = {}
 
-    def evaluate(v):
+    def evaluate(v, jacobian=True):
+        """Model at ``v``; the Jacobian only when asked (trial steps need none)."""
         key = v.tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = predict(model, params, data, v, jacobian=True)
-        return cache[key]
+        if key in full:
+            return full[key]
+        if jacobian:
+            full.clear()
+            full[key] = predict(model, params, data, v, jacobian=True)
+            return full[key]
+        if key not in outputs:
+            outputs.clear()
+            outputs[key] = predict(model, params, data, v, jacobian=False)
+        return outputs[key]
 
     iterations = evaluations = passes = 0
     res = None
@@ -161,14 +170,14 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings) 
         inv = 1.0 / sig
 
         def fun(v):
-            return ((evaluate(v).y - data.y) * inv).ravel()
+            return ((evaluate(v, jacobian=False).y - data.y) * inv).ravel()
 
         def jac(v):
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
 
         try:
             res = least_squares(fun, x, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
-                                ftol=1e-10, xtol=1e-10, gtol=1e-10, max_nfev=max_evaluations)
+                                ftol=tol, xtol=tol, gtol=tol, max_nfev=max_evaluations)
         except ValueError as exc:
             raise FitError(f"the model cannot be evaluated at the starting values ({exc}); "
                            "give better guesses with --guess") from None

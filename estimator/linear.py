@@ -47,14 +47,6 @@ class Layout:
         return cls(groups, slots, k + 1)
 
 
-def _lead(v, shape):
-    """Broadcast a parameter value (scalar or shaped ``(D, 1, 1)``) to ``shape``."""
-    v = np.asarray(v)
-    while v.ndim > len(shape):
-        v = v[..., 0]
-    return np.broadcast_to(v, shape)
-
-
 def _stack(parts, shape) -> np.ndarray:
     return np.stack([np.broadcast_to(p, shape) for p in parts], axis=-2)
 
@@ -70,67 +62,185 @@ def affine_maps(model: Model, p, ctx: Context, x_ref=None, eps: float = 1.0):
     ctx : Context
         Conditions broadcasting to ``(1, N, 1)``.
     x_ref : ndarray, shape (D, 1, 4), optional
-        Linearisation point (zero for a linear model).
+        Linearisation point for a nonlinear model (central differences);
+        without it the model is taken as affine in the state and read off
+        exactly at the zero and unit states.
     eps : float
-        Step of the central difference (a linear model is exact with any).
+        Difference step (any value is exact for an affine model).
 
     Returns
     -------
     A : (D, N, 4, 4), b : (D, N, 4), H : (D, N, 4, 4), h : (D, N, 4)
     """
-    # columns: reference, then +eps and -eps along each state
-    basis = np.zeros((1, 1, 2 * _N_X + 1, _N_X))
+    central = x_ref is not None
+    # columns: the reference state, then +eps (and, about x_ref, -eps) along each state
+    n_cols = 1 + _N_X * (2 if central else 1)
+    basis = np.zeros((1, 1, n_cols, _N_X))
     for i in range(_N_X):
         basis[..., 1 + i, i] = eps
-        basis[..., 1 + _N_X + i, i] = -eps
+        if central:
+            basis[..., 1 + _N_X + i, i] = -eps
     X = basis if x_ref is None else x_ref[:, :, None, :] + basis
     x = Motion(X[..., 0], X[..., 1], X[..., 2], X[..., 3])
     u, xdot = model.sensor_inputs(x, p, ctx)
     shape = np.broadcast_shapes(*(np.shape(a) for a in (*u, xdot.v, xdot.w, xdot.q, xdot.r)),
                                 X.shape[:-1])
-    F = _stack((xdot.v, xdot.w, xdot.q, xdot.r), shape)   # (D, N, 4, 9)
+    F = _stack((xdot.v, xdot.w, xdot.q, xdot.r), shape)   # (D, N, 4, n_cols)
     U = _stack(u, shape)
     out = []
     for G in (F, U):
-        J = (G[..., 1:1 + _N_X] - G[..., 1 + _N_X:]) / (2.0 * eps)
         g0 = G[..., 0]
-        if x_ref is not None:
+        if central:
+            J = (G[..., 1:1 + _N_X] - G[..., 1 + _N_X:]) / (2.0 * eps)
             g0 = g0 - np.einsum("...ij,...j->...i", J, np.broadcast_to(x_ref, g0.shape[:-1] + (_N_X,)))
+        else:   # affine in x: exact
+            J = (G[..., 1:] - g0[..., None]) / eps
         out += [J, g0]
     return tuple(out)
 
 
-def assemble(model: Model, layout: Layout, p, A, b, H, h):
-    """System matrix ``M`` (D, N, nz, nz) and output map ``C`` (D, N, 4, nz).
+def _split(a, Q):
+    """Real value (direction 0) and tangents ``(N, Q, ...)`` of a complex-step array."""
+    a = np.asarray(a)
+    if not np.iscomplexobj(a) or a.shape[0] == 1 or Q == 0:
+        real = np.real(a[0]) if a.ndim else np.real(a)
+        return real, None
+    return a[0].real, np.ascontiguousarray(np.moveaxis(a[1:].imag / H_STEP, 0, 1))
 
-    ``C`` reads the instrument state ``y1`` for channels with dynamics and
-    ``H x + h`` for the others; the channel biases are in its last column.
+
+def _split_scalar(v, Q):
+    """Value and ``(Q,)`` tangent of a complex-step parameter (array or float)."""
+    a = np.ravel(np.asarray(v))
+    if np.iscomplexobj(a) and a.size == Q + 1 and Q:
+        return float(a[0].real), a[1:].imag / H_STEP
+    return float(np.real(a[0])), np.zeros(Q)
+
+
+H_STEP = 1e-20
+"""Complex-step size: derivatives are exact to rounding for any small step."""
+
+
+class LinearSystem:
+    """``Z' = M Z`` per interval and ``y = C Z`` per sample, with tangents.
+
+    Built from complex-step maps: direction 0 is the value, directions
+    ``1..Q`` the derivatives with respect to ``Q`` parameters.  The
+    derivative of ``M`` is never formed; :meth:`dM_times` applies it to
+    vectors from the small derivative maps (``dA, db, dH, dh`` and the
+    instrument parameters), which is what the propagation needs.
+
+    Parameters
+    ----------
+    model, layout
+    p : mapping
+        Complex-step parameter values (``(1+Q, 1, 1)`` arrays or floats).
+    mid : tuple
+        ``affine_maps`` at the interval-mean conditions (for ``M``).
+    sample : tuple
+        ``affine_maps`` at the sample conditions (for ``C``).
+    Q : int
+        Number of derivative directions.
     """
-    shape = A.shape[:-2]
-    dtype = np.result_type(A, H, *(np.asarray(v) for v in p.values()))
-    nz = layout.nz
-    M = np.zeros(shape + (nz, nz), dtype=dtype)
-    M[..., :_N_X, :_N_X] = A
-    M[..., :_N_X, -1] = b
-    C = np.zeros(shape + (4, nz), dtype=dtype)
-    for g in layout.dynamic_groups:
-        wn, zeta = model.dynamics(g).natural(p)
-        wn, zeta = _lead(wn, shape), _lead(zeta, shape)
-        for c in GROUPS[g]:
-            i = layout.slots[c]
-            M[..., i, i + 1] = wn
-            M[..., i + 1, i] = -wn
-            M[..., i + 1, i + 1] = -2.0 * zeta * wn
-            M[..., i + 1, :_N_X] = wn[..., None] * H[..., c, :]
-            M[..., i + 1, -1] = wn * h[..., c]
-            C[..., c, i] = 1.0
-    for c in range(4):
-        if c not in layout.slots:
-            C[..., c, :_N_X] = H[..., c, :]
-            C[..., c, -1] = h[..., c]
-    for c, bias in enumerate(model.biases(p)):
-        C[..., c, -1] = C[..., c, -1] + _lead(bias, shape)
-    return M, C
+
+    def __init__(self, model: Model, layout: Layout, p, mid, sample, Q: int):
+        self.layout = layout
+        self.Q = Q
+        A, dA = _split(mid[0], Q)
+        b, db = _split(mid[1], Q)
+        H, dH = _split(mid[2], Q)
+        h, dh = _split(mid[3], Q)
+        K = A.shape[0]
+        nz = layout.nz
+        self.inst = []   # (y1 index, channel, group) for channels with dynamics
+        M = np.zeros((K, nz, nz))
+        M[:, :_N_X, :_N_X] = A
+        M[:, :_N_X, -1] = b
+        self._wn = {}
+        for g in layout.dynamic_groups:
+            wn, zeta = model.dynamics(g).natural(p)
+            wn0, dwn = _split_scalar(wn, Q)
+            z0, dz = _split_scalar(zeta, Q)
+            self._wn[g] = (wn0, z0, dwn, 2.0 * (dz * wn0 + z0 * dwn))
+            for c in GROUPS[g]:
+                i = layout.slots[c]
+                M[:, i, i + 1] = wn0
+                M[:, i + 1, i] = -wn0
+                M[:, i + 1, i + 1] = -2.0 * z0 * wn0
+                M[:, i + 1, :_N_X] = wn0 * H[:, c, :]
+                M[:, i + 1, -1] = wn0 * h[:, c]
+                self.inst.append((i, c, g))
+        self.M = M
+        self._mid = (dA, db, H, h, dH, dh)
+
+        Hs, dHs = _split(sample[2], Q)
+        hs, dhs = _split(sample[3], Q)
+        N = Hs.shape[0]
+        C = np.zeros((N, 4, nz))
+        bias0 = np.zeros(4)
+        self._dbias = np.zeros((Q, 4))
+        for c, bias in enumerate(model.biases(p)):
+            bias0[c], self._dbias[:, c] = _split_scalar(bias, Q)
+        self.direct = [c for c in range(4) if c not in layout.slots]
+        for c in range(4):
+            if c in layout.slots:
+                C[:, c, layout.slots[c]] = 1.0
+            else:
+                C[:, c, :_N_X] = Hs[:, c, :]
+                C[:, c, -1] = hs[:, c]
+            C[:, c, -1] += bias0[c]
+        self.C = C
+        self._sample = (dHs, dhs)
+
+    def dM_times(self, Z: np.ndarray, index=None) -> np.ndarray:
+        """``[dM/dtheta_j @ Z[k]]`` for all j: shape ``(K, nz, Q)``.
+
+        Parameters
+        ----------
+        Z : ndarray (K, nz)
+        index : ndarray of int, optional
+            Which intervals' ``M`` each row of ``Z`` belongs to (default: all).
+        """
+        dA, db, H, h, dH, dh = self._mid
+        if index is not None:
+            dA, db, H, h, dH, dh = (None if a is None else a[index] for a in (dA, db, H, h, dH, dh))
+        K = Z.shape[0]
+        Q = self.Q
+        out = np.zeros((K, self.layout.nz, Q))
+        if Q == 0:
+            return out
+        x = Z[:, :_N_X]
+        one = Z[:, -1]
+        if dA is not None:
+            out[:, :_N_X, :] = np.swapaxes(
+                (dA.reshape(K, Q * _N_X, _N_X) @ x[:, :, None]).reshape(K, Q, _N_X)
+                + db * one[:, None, None], 1, 2)
+        if self.inst:
+            u = (H @ x[:, :, None])[:, :, 0] + h * one[:, None]          # instrument inputs
+            du = None
+            if dH is not None:
+                du = (dH.reshape(K, Q * 4, _N_X) @ x[:, :, None]).reshape(K, Q, 4) + dh * one[:, None, None]
+            for i, c, g in self.inst:
+                wn, zeta, dwn, dL = self._wn[g]
+                y1, y2 = Z[:, i], Z[:, i + 1]
+                out[:, i, :] = dwn[None, :] * y2[:, None]
+                term = dwn[None, :] * (u[:, c][:, None] - y1[:, None]) - dL[None, :] * y2[:, None]
+                if du is not None:
+                    term = term + wn * du[:, :, c]
+                out[:, i + 1, :] = term
+        return out
+
+    def dC_times(self, Z: np.ndarray) -> np.ndarray:
+        """``[dC/dtheta_j @ Z[k]]``: shape ``(N, 4, Q)``."""
+        dHs, dhs = self._sample
+        N = Z.shape[0]
+        out = np.broadcast_to(self._dbias.T[None, :, :] * Z[:, -1, None, None], (N, 4, self.Q)).copy()
+        if dHs is not None and self.direct:
+            x = Z[:, :_N_X]
+            d = (dHs.reshape(N, self.Q * 4, _N_X) @ x[:, :, None]).reshape(N, self.Q, 4) \
+                + dhs * Z[:, -1, None, None]
+            for c in self.direct:
+                out[:, c, :] += d[:, :, c]
+        return out
 
 
 def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):

@@ -1,8 +1,9 @@
 """Model outputs and their exact sensitivities for one set of parameters.
 
 The linear path (every effect linear) propagates the augmented system with
-matrix exponentials, conditions held constant over each sample interval at
-their interval-mean value; the nonlinear path (:mod:`estimator.nonlinear`)
+matrix exponentials, the system held constant over each sample interval at
+the mean of its values at the interval's two ends (second-order accurate in
+the variation of the flight conditions); the nonlinear path (:mod:`estimator.nonlinear`)
 integrates numerically.  Derivatives of the system matrices with respect to
 the parameters are exact, by complex step through the model's own equations.
 """
@@ -15,15 +16,11 @@ import numpy as np
 
 from . import propagate
 from .effects.base import Context
-from .linear import Layout, affine_maps, assemble, initial_state
+from .linear import H_STEP, Layout, LinearSystem, affine_maps, initial_state
 from .model import Model
 from .parameters import ParameterSet
 from .rigid_body import STATE_NAMES
 from .vehicle import GROUPS, FlightData
-
-H_STEP = 1e-20
-"""Complex-step size: derivatives are exact to rounding for any small step."""
-
 
 @dataclass(frozen=True)
 class Prediction:
@@ -58,15 +55,9 @@ def directional_values(pset: ParameterSet, theta: np.ndarray, cols, shape_tail=(
 
 
 def contexts(data: FlightData):
-    """Sample-time and interval-mean conditions, shaped ``(1, N, 1)``."""
-    def ctx(V, qbar, p):
-        return Context(data.vehicle, V[None, :, None], qbar[None, :, None], p[None, :, None])
-
-    def mid(a):
-        return 0.5 * (a[:-1] + a[1:])
-
-    return (ctx(data.V, data.qbar, data.p),
-            ctx(mid(data.V), mid(data.qbar), mid(data.p)))
+    """Sample-time conditions, shaped ``(1, N, 1)``."""
+    return Context(data.vehicle, data.V[None, :, None], data.qbar[None, :, None],
+                   data.p[None, :, None])
 
 
 def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray:
@@ -114,13 +105,15 @@ def _predict_linear(model, pset, data, theta, jacobian):
     P = len(names)
     other = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
     layout = Layout.of(model)
-    ctx_s, ctx_m = contexts(data)
+    ctx_s = contexts(data)
     h = np.diff(data.t)
 
     cols = other if jacobian else np.array([], dtype=int)
+    Q = len(cols)
     vals = directional_values(pset, theta, cols)
-    Mm, _ = assemble(model, layout, vals, *affine_maps(model, vals, ctx_m))
-    _, C = assemble(model, layout, vals, *affine_maps(model, vals, ctx_s))
+    sample = affine_maps(model, vals, ctx_s)
+    mid = tuple(0.5 * (m[:, :-1] + m[:, 1:]) for m in sample)   # interval mean, 2nd order
+    system = LinearSystem(model, layout, vals, mid, sample, Q)
 
     # first sample, every free parameter as a direction (the state enters here)
     cols0 = np.arange(P) if jacobian else np.array([], dtype=int)
@@ -130,8 +123,7 @@ def _predict_linear(model, pset, data, theta, jacobian):
     maps0 = [m[:, 0] for m in affine_maps(model, vals0, ctx0)]
     Z0 = initial_state(model, layout, vals0, x0_of(vals0, 1 + len(cols0)), *maps0)
 
-    M = Mm[0].real
-    Cr = C[0].real
+    M = system.M
     F = M * h[:, None, None]
     rho = spectral_bound(model, layout, vals, M)
     s = propagate.substeps(rho * h)
@@ -140,17 +132,21 @@ def _predict_linear(model, pset, data, theta, jacobian):
 
     S = None
     if jacobian:
-        E = np.moveaxis(Mm[1:].imag / H_STEP, 0, 1)          # (N-1, Q, nz, nz)
         S0 = (Z0[1:].imag / H_STEP).T                         # (nz, P)
-        _, g = propagate.expm_action(F, E * h[:, None, None, None], z[:-1],
-                                     np.zeros(z[:-1].shape + (P,)), other, s)
+
+        def dF(b, idx):
+            return system.dM_times(b, idx) * (h if idx is None else h[idx])[:, None, None]
+
+        _, gq = propagate.expm_action(F, dF, z[:-1], None, other, s)
+        g = np.zeros(gq.shape[:2] + (P,))
+        g[:, :, other] = gq
         S = propagate.recur_affine(Phi, g, S0)
 
     # per-channel source of the state read by C: delayed or not
     zc = [z] * 4
     Sc = [S] * 4
-    for g in GROUPS:
-        eff = model.delay(g)
+    for grp in GROUPS:
+        eff = model.delay(grp)
         if eff is None:
             continue
         tau = eff.delay(vals)
@@ -159,22 +155,31 @@ def _predict_linear(model, pset, data, theta, jacobian):
         Fd = -M[prev] * tau0
         sd = propagate.substeps(rho[prev] * tau0)
         if jacobian:
-            dtau = np.ravel(np.imag(tau))[1:] / H_STEP if np.ndim(tau) else np.zeros(len(other))
-            dFd = -(E[prev] * tau0 + M[prev][:, None] * dtau[None, :, None, None])
+            dtau = np.ravel(np.imag(tau))[1:] / H_STEP if np.ndim(tau) else np.zeros(Q)
+
+            def dFd(b, idx, prev=prev, tau0=tau0, dtau=dtau):
+                rows = prev if idx is None else prev[idx]
+                Mb = (M[rows] @ b[:, :, None])[:, :, 0]
+                return -(tau0 * system.dM_times(b, rows) + Mb[:, :, None] * dtau[None, None, :])
+
             zd, Sd = propagate.expm_action(Fd, dFd, z, S, other, sd)
         else:
             zd, _ = propagate.expm_action(Fd, None, z, np.zeros(z.shape + (0,)), other[:0], sd)
             Sd = None
-        for c in GROUPS[g]:
+        for c in GROUPS[grp]:
             zc[c], Sc[c] = zd, Sd
 
     N = data.n
     y = np.empty((N, 4))
     jac = np.zeros((N, 4, P)) if jacobian else None
+    C = system.C
+    dCz = {}
     for c in range(4):
-        y[:, c] = np.einsum("kj,kj->k", Cr[:, c, :], zc[c])
+        y[:, c] = np.einsum("kj,kj->k", C[:, c, :], zc[c])
         if jacobian:
-            jac[:, c, :] = np.einsum("kj,kjp->kp", Cr[:, c, :], Sc[c])
-            dC = C[1:, :, c, :].imag / H_STEP                  # (Q, N, nz)
-            jac[:, c, other] += np.einsum("qkj,kj->kq", dC, zc[c])
+            jac[:, c, :] = np.einsum("kj,kjp->kp", C[:, c, :], Sc[c])
+            key = id(zc[c])
+            if key not in dCz:
+                dCz[key] = system.dC_times(zc[c])
+            jac[:, c, other] += dCz[key][:, c, :]
     return Prediction(y, jac, names)

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-_TOL = 1e-17
+_TOL = 1e-17     # state: to rounding
+_DTOL = 1e-14    # sensitivities: far below anything a fit or a covariance can notice
 _MAX_TERMS = 40
 
 
@@ -58,22 +59,30 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
-def _action_once(f, df, v, dv, cols):
-    """One Taylor pass of ``expm`` of ``[[f, df], [0, f]]`` on ``[dv; v]``."""
+def _action_once(f, df, idx, scale, v, dv, cols):
+    """One Taylor pass of ``expm`` of ``[[f, df], [0, f]]`` applied to ``[dv; v]``.
+
+    ``dv`` may be ``None`` (zero): then only the ``cols`` columns are carried.
+    """
     b = v.copy()
-    a = dv.copy()
     sum_b = b.copy()
+    if dv is None:
+        a = np.zeros(v.shape + (len(cols),))
+        into = slice(None)
+    else:
+        a = dv.copy()
+        into = cols
     sum_a = a.copy()
-    ref = np.max(np.abs(v)) + np.max(np.abs(dv)) + 1e-300
+    ref_b = np.max(np.abs(v)) + 1e-300
     for k in range(1, _MAX_TERMS):
-        a = np.einsum("kij,kjp->kip", f, a)
+        a = f @ a
         if df is not None:
-            a[:, :, cols] += np.einsum("kpij,kj->kip", df, b)
+            a[:, :, into] += df(b, idx) * scale[:, None, None]
         a /= k
-        b = np.einsum("kij,kj->ki", f, b) / k
+        b = (f @ b[:, :, None])[:, :, 0] / k
         sum_a += a
         sum_b += b
-        if max(np.max(np.abs(a)), np.max(np.abs(b))) <= _TOL * ref:
+        if np.max(np.abs(b)) <= _TOL * ref_b and np.max(np.abs(a)) <= _DTOL * np.max(np.abs(sum_a)):
             break
     return sum_b, sum_a
 
@@ -84,11 +93,14 @@ def expm_action(F, dF, v, dv, cols, s):
     Parameters
     ----------
     F : ndarray, shape (K, n, n)
-    dF : ndarray, shape (K, Q, n, n), or None
-        Derivatives of ``F`` with respect to the parameters ``cols``.
+    dF : callable or None
+        ``dF(b, idx)`` returns ``[dF_j[idx[i]] @ b[i]]`` (``idx`` None: all) with shape
+        ``(len(idx), n, Q)``: the derivatives of ``F`` with respect to the
+        parameters ``cols``, applied to vectors.
     v : ndarray, shape (K, n)
-    dv : ndarray, shape (K, n, P)
-        Derivative of ``v`` with respect to all P parameters.
+    dv : ndarray, shape (K, n, P), or None
+        Derivative of ``v`` with respect to all P parameters; ``None`` for
+        zero, in which case only the ``cols`` columns are returned.
     cols : ndarray of int, shape (Q,)
         Which of the P parameters ``dF`` belongs to.
     s : ndarray of int, shape (K,)
@@ -97,20 +109,17 @@ def expm_action(F, dF, v, dv, cols, s):
     Returns
     -------
     w : ndarray, shape (K, n)
-    dw : ndarray, shape (K, n, P)
+    dw : ndarray, shape (K, n, P) (or (K, n, Q) when ``dv`` is None)
         ``L(F, dF_j) v + expm(F) dv_j``.
     """
     scale = np.ldexp(1.0, -s)
     f = F * scale[:, None, None]
-    df = None if dF is None else dF * scale[:, None, None, None]
-    w, dw = _action_once(f, df, v, dv, cols)
-    smax = int(s.max()) if s.size else 0
-    if smax:
-        reps = np.left_shift(1, s)
-        for i in range(1, int(reps.max())):
-            sel = np.nonzero(reps > i)[0]
-            w[sel], dw[sel] = _action_once(
-                f[sel], None if df is None else df[sel], w[sel], dw[sel], cols)
+    w, dw = _action_once(f, dF, None, scale, v, dv, cols)
+    reps = np.left_shift(1, s)
+    for i in range(1, int(reps.max()) if reps.size else 1):
+        sel = np.nonzero(reps > i)[0]
+        w[sel], dw[sel] = _action_once(f[sel], dF, sel, scale[sel], w[sel],
+                                       None if dw is None else dw[sel], cols)
     return w, dw
 
 

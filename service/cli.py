@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# The estimator multiplies many small matrices; BLAS threads only contend there.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from estimator.errors import SpinfitError
 

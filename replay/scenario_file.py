@@ -1,0 +1,40 @@
+"""Scenario files (JSON) and writing a simulated flight as a recording."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from estimator.errors import DataError
+from estimator.scenario import Scenario
+from estimator.simulate import Simulation
+
+from .errors import RecordingError
+from .recording import write_recording
+
+
+def load_scenario(path) -> Scenario:
+    """Read and check a scenario file; one-line errors for bad ones."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RecordingError(f"scenario file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"cannot read scenario file {path}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise RecordingError(f"scenario file {path} is not JSON (line {exc.lineno}: {exc.msg})") from None
+    try:
+        return Scenario.from_dict(doc)
+    except DataError as exc:
+        raise RecordingError(f"scenario file {path}: {exc}") from None
+
+
+def write_simulation(path, scenario: Scenario, sim: Simulation, noisy: bool = False) -> None:
+    """Write a simulated flight: /imu at the samples, /flight at the scenario's rate."""
+    ft = scenario.flight_times
+    V, qbar, p = scenario.flight.at(ft)
+    write_recording(path, sim.t, sim.y, ft, np.column_stack([V, qbar, p]),
+                    scenario.metadata(noisy))
