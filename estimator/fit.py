@@ -148,6 +148,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
 
     outputs: dict = {}
     full: dict = {}
+    last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
 
     def evaluate(v, jacobian=True):
         """Model at ``v``; the Jacobian only when asked (trial steps need none)."""
@@ -156,11 +157,12 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             return full[key]
         if jacobian:
             full.clear()
-            full[key] = predict(model, params, data, v, jacobian=True)
+            full[key] = predict(model, params, data, v, jacobian=True, guess=last.get("states"))
+            last["states"] = full[key].states
             return full[key]
         if key not in outputs:
             outputs.clear()
-            outputs[key] = predict(model, params, data, v, jacobian=False)
+            outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
         return outputs[key]
 
     iterations = evaluations = passes = 0

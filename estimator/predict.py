@@ -33,11 +33,14 @@ class Prediction:
     jac : ndarray, shape (N, 4, P) or None
         ``d y / d theta`` for the free parameters ``names``.
     names : tuple of str
+    states : ndarray, shape (N, nz), optional
+        Augmented state history: ``v, w, q, r``, instrument states, 1.
     """
 
     y: np.ndarray
     jac: np.ndarray | None
     names: tuple[str, ...]
+    states: np.ndarray | None = None
 
 
 def directional_values(pset: ParameterSet, theta: np.ndarray, cols, shape_tail=(1, 1)):
@@ -78,7 +81,7 @@ def x0_of(vals, D):
 
 
 def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
-            jacobian: bool = True) -> Prediction:
+            jacobian: bool = True, guess: np.ndarray | None = None) -> Prediction:
     """Outputs (and sensitivities) of ``model`` with free values ``theta``.
 
     Parameters
@@ -92,15 +95,56 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
         Free parameter vector (defaults to the values in ``pset``).
     jacobian : bool
         Compute ``d y / d theta`` too.
+    guess : ndarray (N, nz), optional
+        A nearby state history (``Prediction.states``) to start the
+        nonlinear path's iterations from; ignored by linear models.
     """
     theta = pset.vector() if theta is None else np.asarray(theta, dtype=float)
     if not model.linear:
         from .nonlinear import predict_nonlinear
-        return predict_nonlinear(model, pset, data, theta, jacobian)
-    return _predict_linear(model, pset, data, theta, jacobian)
+        return predict_nonlinear(model, pset, data, theta, jacobian, guess)
+    return _predict_linear(model, pset, data, theta, jacobian)[0]
 
 
-def _predict_linear(model, pset, data, theta, jacobian):
+def delayed_states(model, system, vals, M, rho, z, S, other, Q):
+    """Per channel, the state history its output reads: delayed or not.
+
+    A delayed group reads ``expm(-M tau) Z[k]``, the state ``tau`` earlier,
+    with ``M`` of the interval before the sample (held before the first).
+    """
+    zc = [z] * 4
+    Sc = [S] * 4
+    prev = np.concatenate(([0], np.arange(M.shape[0])))
+    for grp in GROUPS:
+        eff = model.delay(grp)
+        if eff is None:
+            continue
+        tau = eff.delay(vals)
+        tau0 = float(np.real(np.ravel(tau)[0]))
+        Fd = -M[prev] * tau0
+        sd = propagate.substeps(rho[prev] * tau0)
+        if S is not None:
+            dtau = np.ravel(np.imag(tau))[1:] / H_STEP if np.ndim(tau) else np.zeros(Q)
+
+            def dFd(b, idx, tau0=tau0, dtau=dtau):
+                rows = prev if idx is None else prev[idx]
+                Mb = (M[rows] @ b[:, :, None])[:, :, 0]
+                return -(tau0 * system.dM_times(b, rows) + Mb[:, :, None] * dtau[None, None, :])
+
+            zd, Sd = propagate.expm_action(Fd, dFd, z, S, other, sd)
+        else:
+            zd, _ = propagate.expm_action(Fd, None, z, np.zeros(z.shape + (0,)), other[:0], sd)
+            Sd = None
+        for c in GROUPS[grp]:
+            zc[c], Sc[c] = zd, Sd
+    return zc, Sc
+
+
+def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
+    """The exact propagation; with ``x_ref`` (N, 4) the model is linearised about it.
+
+    Returns the prediction and the augmented state history ``z`` (N, nz).
+    """
     names = pset.free_names
     P = len(names)
     other = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
@@ -111,7 +155,8 @@ def _predict_linear(model, pset, data, theta, jacobian):
     cols = other if jacobian else np.array([], dtype=int)
     Q = len(cols)
     vals = directional_values(pset, theta, cols)
-    sample = affine_maps(model, vals, ctx_s)
+    eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
+    sample = affine_maps(model, vals, ctx_s, None if x_ref is None else x_ref[None], eps)
     mid = tuple(0.5 * (m[:, :-1] + m[:, 1:]) for m in sample)   # interval mean, 2nd order
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
@@ -120,7 +165,8 @@ def _predict_linear(model, pset, data, theta, jacobian):
     vals0 = directional_values(pset, theta, cols0)
     ctx0 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None],
                    data.p[:1, None, None])
-    maps0 = [m[:, 0] for m in affine_maps(model, vals0, ctx0)]
+    maps0 = [m[:, 0] for m in affine_maps(model, vals0, ctx0,
+                                          None if x_ref is None else x_ref[None, :1], eps)]
     Z0 = initial_state(model, layout, vals0, x0_of(vals0, 1 + len(cols0)), *maps0)
 
     M = system.M
@@ -142,33 +188,7 @@ def _predict_linear(model, pset, data, theta, jacobian):
         g[:, :, other] = gq
         S = propagate.recur_affine(Phi, g, S0)
 
-    # per-channel source of the state read by C: delayed or not
-    zc = [z] * 4
-    Sc = [S] * 4
-    for grp in GROUPS:
-        eff = model.delay(grp)
-        if eff is None:
-            continue
-        tau = eff.delay(vals)
-        tau0 = float(np.real(np.ravel(tau)[0]))
-        prev = np.concatenate(([0], np.arange(len(h))))       # interval before each sample
-        Fd = -M[prev] * tau0
-        sd = propagate.substeps(rho[prev] * tau0)
-        if jacobian:
-            dtau = np.ravel(np.imag(tau))[1:] / H_STEP if np.ndim(tau) else np.zeros(Q)
-
-            def dFd(b, idx, prev=prev, tau0=tau0, dtau=dtau):
-                rows = prev if idx is None else prev[idx]
-                Mb = (M[rows] @ b[:, :, None])[:, :, 0]
-                return -(tau0 * system.dM_times(b, rows) + Mb[:, :, None] * dtau[None, None, :])
-
-            zd, Sd = propagate.expm_action(Fd, dFd, z, S, other, sd)
-        else:
-            zd, _ = propagate.expm_action(Fd, None, z, np.zeros(z.shape + (0,)), other[:0], sd)
-            Sd = None
-        for c in GROUPS[grp]:
-            zc[c], Sc[c] = zd, Sd
-
+    zc, Sc = delayed_states(model, system, vals, M, rho, z, S, other, Q)
     N = data.n
     y = np.empty((N, 4))
     jac = np.zeros((N, 4, P)) if jacobian else None
@@ -182,4 +202,4 @@ def _predict_linear(model, pset, data, theta, jacobian):
             if key not in dCz:
                 dCz[key] = system.dC_times(zc[c])
             jac[:, c, other] += dCz[key][:, c, :]
-    return Prediction(y, jac, names)
+    return Prediction(y, jac, names, z), z

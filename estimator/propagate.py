@@ -59,6 +59,39 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def phi_batch(F: np.ndarray, s: np.ndarray):
+    """``expm(F)``, ``phi1(F)`` and ``phi2(F)`` for a stack of matrices.
+
+    Notes
+    -----
+    ``phi1(z) = (e^z - 1)/z``, ``phi2(z) = (e^z - 1 - z)/z^2``, by Taylor
+    series of ``F / 2**s`` then ``s`` doublings:
+    ``phi1(2z) = (e^z + 1) phi1(z) / 2``, ``phi2(2z) = (phi1(z)^2 + 2 phi2(z)) / 4``.
+    """
+    K, n, _ = F.shape
+    f = F * np.ldexp(1.0, -s)[:, None, None]
+    eye = np.broadcast_to(np.eye(n), F.shape)
+    e = eye.copy()
+    p1 = eye.copy()
+    p2 = eye / 2.0
+    term = eye.copy()
+    for k in range(1, _MAX_TERMS):
+        term = term @ f / k              # f^k / k!
+        e += term
+        p1 += term / (k + 1)
+        p2 += term / ((k + 1) * (k + 2))
+        if np.max(np.abs(term)) <= _TOL * np.max(np.abs(e)):
+            break
+    smax = int(s.max()) if K else 0
+    for i in range(smax):
+        sel = s > i
+        E, P1, P2 = e[sel], p1[sel], p2[sel]
+        p2[sel] = (P1 @ P1 + 2.0 * P2) / 4.0
+        p1[sel] = (E @ P1 + P1) / 2.0
+        e[sel] = E @ E
+    return e, p1, p2
+
+
 def _action_once(f, df, idx, scale, v, dv, cols):
     """One Taylor pass of ``expm`` of ``[[f, df], [0, f]]`` applied to ``[dv; v]``.
 
@@ -82,7 +115,8 @@ def _action_once(f, df, idx, scale, v, dv, cols):
         b = (f @ b[:, :, None])[:, :, 0] / k
         sum_a += a
         sum_b += b
-        if np.max(np.abs(b)) <= _TOL * ref_b and np.max(np.abs(a)) <= _DTOL * np.max(np.abs(sum_a)):
+        if np.max(np.abs(b)) <= _TOL * ref_b and (
+                a.size == 0 or np.max(np.abs(a)) <= _DTOL * np.max(np.abs(sum_a))):
             break
     return sum_b, sum_a
 
