@@ -229,9 +229,11 @@ class LinearSystem:
                 out[:, i + 1, :] = term
         return out
 
-    def dC_times(self, Z: np.ndarray) -> np.ndarray:
-        """``[dC/dtheta_j @ Z[k]]``: shape ``(N, 4, Q)``."""
+    def dC_times(self, Z: np.ndarray, index=None) -> np.ndarray:
+        """``[dC/dtheta_j @ Z[k]]``: shape ``(N, 4, Q)``; ``index`` picks the samples' maps."""
         dHs, dhs = self._sample
+        if index is not None and dHs is not None:
+            dHs, dhs = dHs[index], dhs[index]
         N = Z.shape[0]
         out = np.broadcast_to(self._dbias.T[None, :, :] * Z[:, -1, None, None], (N, 4, self.Q)).copy()
         if dHs is not None and self.direct:

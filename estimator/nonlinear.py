@@ -148,5 +148,5 @@ def _outputs(model, pset, data, theta, z):
     system = _system(model, layout, vals, contexts(data), z[:, :4], eps)
     M = 0.5 * (system.M[:-1] + system.M[1:])
     rho = spectral_bound(model, layout, vals, M)
-    zc, _ = delayed_states(model, system, vals, M, rho, z, None, np.array([], dtype=int), 0)
+    zc, _ = delayed_states(model, system, vals, M, rho, z, None, np.array([], dtype=int), 0, data.t)
     return np.stack([np.einsum("kj,kj->k", system.C[:, c, :], zc[c]) for c in range(4)], axis=1)

@@ -106,30 +106,66 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
     return _predict_linear(model, pset, data, theta, jacobian)[0]
 
 
-def delayed_states(model, system, vals, M, rho, z, S, other, Q):
+def delayed_states(model, system, vals, M, rho, z, S, other, Q, t):
     """Per channel, the state history its output reads: delayed or not.
 
     A delayed group reads ``expm(-M tau) Z[k]``, the state ``tau`` earlier,
-    with ``M`` of the interval before the sample (held before the first).
+    with ``M`` of the instant ``t - tau/2`` (interpolated between the
+    intervals' centres, held beyond them, the first sample's own system
+    before it), and the exact derivative of that.
     """
     zc = [z] * 4
     Sc = [S] * 4
-    prev = np.concatenate(([0], np.arange(M.shape[0])))
+    centres = 0.5 * (t[:-1] + t[1:])
+    extrapolated = M.shape[0] > 1
+    if extrapolated:   # the first sample's own system (extrapolated), for times before it
+        centres = np.concatenate((t[:1], centres))
+        M = np.concatenate((M[:1] - 0.5 * (M[1:2] - M[:1]), M))
+        rho = np.concatenate((rho[:1], rho))
+
+    def tangent(c, b):
+        """``dM/dtheta @ b`` of the system at centre ``c`` (interval ``c - 1``)."""
+        if not extrapolated:
+            return system.dM_times(b, np.zeros_like(c))
+        out = system.dM_times(b, np.maximum(c - 1, 0))
+        first = c == 0
+        if first.any():
+            zero = np.zeros(int(first.sum()), dtype=int)
+            out[first] = 1.5 * out[first] - 0.5 * system.dM_times(b[first], zero + 1)
+        return out
+
     for grp in GROUPS:
         eff = model.delay(grp)
         if eff is None:
             continue
         tau = eff.delay(vals)
         tau0 = float(np.real(np.ravel(tau)[0]))
-        Fd = -M[prev] * tau0
+        # the system of the instant halfway back, interpolated between interval centres
+        tq = np.clip(t - 0.5 * tau0, centres[0], centres[-1])
+        j = np.clip(np.searchsorted(centres, tq, side="right") - 1, 0, max(len(centres) - 2, 0))
+        if len(centres) > 1:
+            width = (centres[j + 1] - centres[j])[:, None, None]
+            frac = (tq[:, None, None] - centres[j][:, None, None]) / width
+            Mq = M[j] + frac * (M[j + 1] - M[j])
+            inside = ((t - 0.5 * tau0 > centres[0]) & (t - 0.5 * tau0 < centres[-1]))[:, None, None]
+            dMq_dtau = np.where(inside, -0.5 * (M[j + 1] - M[j]) / width, 0.0)
+            prev = np.where(frac[:, 0, 0] < 0.5, j, j + 1)
+        else:
+            Mq, prev, dMq_dtau = M[j], j, np.zeros_like(M[j])
+            frac = np.zeros((len(t), 1, 1))
+        Fd = -Mq * tau0
         sd = propagate.substeps(rho[prev] * tau0)
         if S is not None:
             dtau = np.ravel(np.imag(tau))[1:] / H_STEP if np.ndim(tau) else np.zeros(Q)
 
-            def dFd(b, idx, tau0=tau0, dtau=dtau):
-                rows = prev if idx is None else prev[idx]
-                Mb = (M[rows] @ b[:, :, None])[:, :, 0]
-                return -(tau0 * system.dM_times(b, rows) + Mb[:, :, None] * dtau[None, None, :])
+            Mtau = Mq + tau0 * dMq_dtau          # d(Mq tau)/d tau
+
+            def dFd(b, idx, tau0=tau0, dtau=dtau, j=j, frac=frac, Mtau=Mtau):
+                jj = j if idx is None else j[idx]
+                f = (frac if idx is None else frac[idx])[:, :, 0, None]
+                dMb = (1.0 - f) * tangent(jj, b) + f * tangent(jj + 1, b)
+                Mb = ((Mtau if idx is None else Mtau[idx]) @ b[:, :, None])[:, :, 0]
+                return -(tau0 * dMb + Mb[:, :, None] * dtau[None, None, :])
 
             zd, Sd = propagate.expm_action(Fd, dFd, z, S, other, sd)
         else:
@@ -138,6 +174,38 @@ def delayed_states(model, system, vals, M, rho, z, S, other, Q):
         for c in GROUPS[grp]:
             zc[c], Sc[c] = zd, Sd
     return zc, Sc
+
+
+def output_map(model, system, vals, t, c, names):
+    """Output row of channel ``c`` per sample, and its derivative with respect to delay.
+
+    A delayed channel without instrument dynamics reads ``H x + h`` of the
+    instant ``t - tau`` (the map carries ``qbar`` and ``V``), interpolated
+    linearly between samples; other rows are the sample rows of ``C``.
+
+    Returns
+    -------
+    C : ndarray (N, nz)
+    dC_dtau : ndarray (N, nz) or None
+    tau_col : int or None
+        Column of the free delay parameter in ``names``.
+    blend : tuple or None
+        ``(j, frac)``: the row is ``(1 - frac) C[j] + frac C[j + 1]``.
+    """
+    C = system.C[:, c, :]
+    eff = next((model.delay(g) for g, ch in GROUPS.items() if c in ch), None)
+    if eff is None or c in system.layout.slots:
+        return C, None, None, None
+    tau = float(np.real(np.ravel(eff.delay(vals))[0]))
+    tq = np.clip(t - tau, t[0], t[-1])
+    j = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
+    h = t[j + 1] - t[j]
+    frac = ((tq - t[j]) / h)[:, None]
+    slope = (C[j + 1] - C[j]) / h[:, None]
+    Cd = C[j] + frac * (C[j + 1] - C[j])
+    inside = (t - tau >= t[0])[:, None]
+    tau_col = names.index(eff.tau) if eff.tau in names else None
+    return Cd, np.where(inside, -slope, 0.0), tau_col, (j, frac)
 
 
 def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
@@ -188,18 +256,25 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
         g[:, :, other] = gq
         S = propagate.recur_affine(Phi, g, S0)
 
-    zc, Sc = delayed_states(model, system, vals, M, rho, z, S, other, Q)
+    zc, Sc = delayed_states(model, system, vals, M, rho, z, S, other, Q, data.t)
     N = data.n
     y = np.empty((N, 4))
     jac = np.zeros((N, 4, P)) if jacobian else None
-    C = system.C
     dCz = {}
     for c in range(4):
-        y[:, c] = np.einsum("kj,kj->k", C[:, c, :], zc[c])
+        C, dC_dtau, tau_col, blend = output_map(model, system, vals, data.t, c, names)
+        y[:, c] = np.einsum("kj,kj->k", C, zc[c])
         if jacobian:
-            jac[:, c, :] = np.einsum("kj,kjp->kp", C[:, c, :], Sc[c])
-            key = id(zc[c])
-            if key not in dCz:
-                dCz[key] = system.dC_times(zc[c])
-            jac[:, c, other] += dCz[key][:, c, :]
+            jac[:, c, :] = np.einsum("kj,kjp->kp", C, Sc[c])
+            if blend is None:
+                key = id(zc[c])
+                if key not in dCz:
+                    dCz[key] = system.dC_times(zc[c])
+                jac[:, c, other] += dCz[key][:, c, :]
+            else:
+                j, frac = blend
+                jac[:, c, other] += ((1.0 - frac) * system.dC_times(zc[c], j)[:, c, :]
+                                     + frac * system.dC_times(zc[c], j + 1)[:, c, :])
+            if tau_col is not None:
+                jac[:, c, tau_col] += np.einsum("kj,kj->k", dC_dtau, zc[c])
     return Prediction(y, jac, names, z), z

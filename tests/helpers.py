@@ -1,0 +1,46 @@
+"""Shared builders for the tests: vehicles, flights, simulated data."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimator.simulate import simulate
+from estimator.vehicle import FlightData, FlightHistory, Vehicle
+
+ROCKET = Vehicle(mass=10.0, inertia_lateral=0.5, inertia_roll=0.02, diameter=0.1,
+                 ref_area=0.007853981633974483)
+"""A small sounding rocket (body modes near 100 and 15 rad/s in body axes)."""
+
+SHELL = Vehicle(mass=5.0, inertia_lateral=0.05, inertia_roll=0.005, diameter=0.1,
+                ref_area=0.007853981633974483)
+"""The Table 1 vehicle: a fast spinner."""
+
+ROCKET_TRUTH = {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0}
+X0 = (2.0, 6.0, 3.0, -1.0)
+
+
+def decaying_flight(duration=1.0, V=(600.0, 500.0), qbar=(160e3, 110e3), p=(60.0, 45.0)):
+    """Conditions decaying linearly over ``duration``."""
+    t = np.array([0.0, duration])
+    return FlightHistory(t, np.array(V), np.array(qbar), np.array(p))
+
+
+def simulated(effects=(), params=None, vehicle=ROCKET, flight=None, duration=0.5, rate=1000.0,
+              x0=X0, noise=None, seed=0, truth=ROCKET_TRUTH):
+    """Simulate and return ``(FlightData, Simulation, all true values)``."""
+    flight = flight or decaying_flight()
+    t = np.arange(int(round(duration * rate))) / rate
+    values = {**truth, **(params or {})}
+    sim = simulate(vehicle, flight, values, set(effects), t, x0, noise=noise, seed=seed)
+    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, vehicle)
+    true = {**values, "v0": x0[0], "w0": x0[1], "q0": x0[2], "r0": x0[3]}
+    return data, sim, true
+
+
+def at_truth(model, true):
+    """The model's parameter set with every value the truth knows."""
+    ps = model.default_parameters()
+    for name, value in true.items():
+        if name in ps and ps[name].tie is None:
+            ps = ps.with_value(name, value)
+    return ps

@@ -1,0 +1,108 @@
+"""Contract test over every registered effect (conventions: astropy/lmfit style).
+
+For each effect of the catalog: its parameters are declared once with unit,
+bounds and meaning; the estimator's sensitivities agree with finite
+differences; and a flight simulated with the effect by the independent
+simulator is fitted back to the effect's true values.
+"""
+
+import inspect
+
+import numpy as np
+import pytest
+
+from estimator import effects as catalog
+from estimator import rigid_body
+from estimator.effects.base import Stage
+from estimator.fit import fit
+from estimator.model import Model
+from estimator.predict import predict
+from helpers import at_truth, simulated
+
+TRUE_VALUES = {
+    "trim": {"Cy0": 0.001, "Cz0": -0.002, "Cm0": 0.003, "Cn0": -0.002},
+    "magnus": {"Cnpa": 8.0, "Cypa": 5.0},
+    "cubic_stiffness": {"Cma3": -200.0},
+    "gyro_dynamics": {"gyro_wn": 150.0, "gyro_zeta": 0.6},
+    "accel_dynamics": {"accel_wn": 500.0, "accel_zeta": 0.7},
+    "gyro_bias": {"gyro_bias_q": 0.02, "gyro_bias_r": -0.015},
+    "accel_bias": {"accel_bias_y": 0.4, "accel_bias_z": -0.3},
+    "gyro_delay": {"gyro_delay": 0.0023},
+    "accel_delay": {"accel_delay": 0.0013},
+    "accel_lever_arm": {"accel_x": 0.25},
+    "gyro_misalignment": {"gyro_roll_misalign": 0.03},
+    "accel_misalignment": {"accel_roll_misalign": -0.03},
+    "gyro_scale": {"gyro_scale": 0.03},
+    "accel_scale": {"accel_scale": -0.04},
+}
+NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
+
+
+def test_every_registered_effect_has_test_values():
+    assert set(TRUE_VALUES) == set(catalog.names())
+
+
+@pytest.mark.parametrize("name", catalog.names())
+def test_parameters_are_declared_once_with_unit_bounds_and_meaning(name):
+    cls = catalog.REGISTRY[name]
+    assert cls.name == name and cls.summary
+    assert "Notes" in (cls.__doc__ or "") or "Notes" in inspect.getdoc(cls)   # the formula
+    declared = [p.name for p in cls.parameters]
+    assert declared and set(declared) == set(TRUE_VALUES[name])
+    others = {p.name for c in catalog.REGISTRY.values() if c is not cls for p in c.parameters}
+    others |= {p.name for p in rigid_body.PARAMETERS}
+    assert not set(declared) & others, "a parameter is declared twice"
+    for p in cls.parameters:
+        lo, hi = p.bounds
+        assert lo < p.default < hi or lo <= p.default <= hi
+        assert p.unit and p.description
+        assert lo <= TRUE_VALUES[name][p.name] <= hi
+    if cls.stage == Stage.DELAY:
+        assert cls.parameters[0].bounds[0] == 0.0                   # a delay is not negative
+    if cls.stage == Stage.DYNAMICS:
+        wn, zeta = cls.parameters
+        assert wn.bounds[0] > 0 and zeta.bounds[0] > 0 and zeta.bounds[1] <= 10
+
+
+def test_the_registry_resolves_names_and_rejects_unknown_ones():
+    with pytest.raises(ValueError, match="valid effects: trim, magnus"):
+        catalog.get("magnum")
+    assert Model(["gyro_dynamics", "trim"]).effects == ("trim", "gyro_dynamics")
+
+
+@pytest.mark.parametrize("name", catalog.names())
+def test_sensitivities_agree_with_finite_differences(name):
+    data, _, true = simulated((name,), TRUE_VALUES[name], duration=0.2)
+    model = Model((name,))
+    ps = at_truth(model, true)
+    if name in ("gyro_misalignment", "accel_misalignment", "gyro_scale", "accel_scale"):
+        ps = ps.freed("Cyb")          # release a tie too: the Jacobian must follow it
+    pred = predict(model, ps, data)
+    theta = ps.vector()
+    tol = 2e-2 if not model.linear else 1e-5
+    for i, n in enumerate(ps.free_names):
+        step = 1e-6 * max(1.0, abs(theta[i]))
+        d = np.zeros_like(theta)
+        d[i] = step
+        fd = (predict(model, ps, data, theta + d, False).y
+              - predict(model, ps, data, theta - d, False).y) / (2 * step)
+        err = np.abs(fd - pred.jac[:, :, i]).max() / (np.abs(fd).max() + 1e-300)
+        assert err < tol, (n, err)
+
+
+@pytest.mark.parametrize("name", catalog.names())
+def test_a_simulation_with_the_effect_is_fitted_back_to_its_truth(name):
+    values = TRUE_VALUES[name]
+    data, sim, true = simulated((name,), values, duration=0.5, noise=NOISE, seed=11)
+    model = Model((name,))
+    ps = model.default_parameters()
+    for k in ("Cza", "Cma", "Cmq"):            # the vehicle is known; x0 and the effect are not
+        ps = ps.fixed(k, true[k])
+    result = fit(model, data, ps)
+    assert result.converged, result.message
+    for k, v in values.items():
+        est, sig = result.value(k), result.sigma(k)
+        assert abs(est - v) < 4 * sig, (k, est, v, sig)
+        assert sig < 0.25 * abs(v), (k, sig)               # and the data do determine it
+    for c, s in NOISE.items():
+        assert result.channels[c].rms < 1.1 * s, (c, result.channels[c].rms)
