@@ -258,6 +258,8 @@ def iter_records(f: IO[bytes], report: ReadReport):
             report.damage = f"file cut short at byte {pos} (a record header is incomplete)"
             report.damage_offset = pos
             return
+        if report.complete and len(head) < 9:
+            return                       # only the summary is cut: the data are whole
         opcode = head[0]
         length = int.from_bytes(head[1:], "little")
         if opcode not in _KNOWN_OPCODES and opcode < 0x80:
@@ -265,6 +267,8 @@ def iter_records(f: IO[bytes], report: ReadReport):
             report.damage_offset = pos
             return
         body = f.read(length) if length < (1 << 34) else b""
+        if report.complete and (len(body) < length or opcode not in _KNOWN_OPCODES):
+            return
         if len(body) < length:
             report.damage = (f"file cut short at byte {pos}: a record of {length} bytes has only "
                              f"{len(body)} left")

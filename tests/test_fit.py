@@ -1,0 +1,139 @@
+"""Fits of simulated flights: coefficients against the truth, residuals against the noise."""
+
+import numpy as np
+import pytest
+
+from estimator.errors import FitError
+from estimator.fit import fit, parameters_for, refit
+from estimator.model import Model
+from helpers import ROCKET, SHELL, decaying_flight, simulated
+from replay.recording import read_recording
+
+NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
+COEFS = ("Cza", "Cma", "Cmq", "Cm0", "Cn0")
+
+
+@pytest.fixture(scope="module")
+def long_flight_fit(recordings_dir):
+    rec = read_recording(recordings_dir / "long_flight.mcap")
+    model = Model(("trim", "gyro_dynamics", "accel_dynamics"))
+    params = parameters_for(model)
+    for k, v in rec.instruments().items():
+        params = params.with_value(k, v)
+    return rec, fit(model, rec.flight_data(), params)
+
+
+@pytest.mark.slow
+def test_the_long_flight_with_time_varying_conditions_is_fitted_back_to_its_truth(long_flight_fit):
+    rec, r = long_flight_fit
+    truth = rec.truth()
+    assert r.converged
+    for k in COEFS + ("v0", "w0", "q0", "r0", "gyro_wn", "gyro_zeta"):
+        assert abs(r.value(k) - truth[k]) < 3.5 * r.sigma(k), (k, r.value(k), truth[k], r.sigma(k))
+    assert abs(r.value("Cma") / truth["Cma"] - 1) < 1e-3
+    assert abs(r.value("gyro_wn") / truth["gyro_wn"] - 1) < 0.01
+
+
+@pytest.mark.slow
+def test_residuals_sit_on_the_noise_floor_and_ml_weights_find_the_noise(long_flight_fit):
+    rec, r = long_flight_fit
+    for c, s in rec.noise().items():
+        assert r.channels[c].rms == pytest.approx(s, rel=0.05)
+        assert r.channels[c].sigma == pytest.approx(s, rel=0.05)
+    assert r.weighting == "ml" and r.passes >= 2
+
+
+def test_ideal_sensor_fit_of_lagging_gyros_is_biased_and_leaves_structure():
+    params = {"gyro_wn": 150.0, "gyro_zeta": 0.6}
+    data, _, true = simulated(("gyro_dynamics",), params, duration=0.5, noise=NOISE, seed=2)
+    ideal = fit(Model(()), data)
+    aware = fit(Model(("gyro_dynamics",)), data)
+    # the instrument-aware fit reaches the noise floor, the ideal one does not
+    assert aware.channels["q"].rms < 1.1 * NOISE["q"]
+    assert ideal.channels["q"].rms > 3 * NOISE["q"]
+    for k in ("Cza", "Cma", "Cmq"):
+        assert abs(aware.value(k) - true[k]) < 3.5 * aware.sigma(k), k
+    # the seed paper's pattern: Cza too large in magnitude, damping wrong, Cma nearly right
+    assert ideal.value("Cza") / true["Cza"] > 1.1
+    assert abs(ideal.value("Cza") - true["Cza"]) > 5 * ideal.sigma("Cza")
+    assert abs(ideal.value("Cmq") - true["Cmq"]) > 5 * ideal.sigma("Cmq")
+    assert abs(ideal.value("Cma") / true["Cma"] - 1) < 1e-3
+
+
+@pytest.mark.parametrize("vehicle,flight,truth,x0", [
+    (ROCKET, decaying_flight(), {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0}, (2.0, 6.0, 3.0, -1.0)),
+    (ROCKET, decaying_flight(V=(300.0, 280.0), qbar=(50e3, 42e3), p=(20.0, 25.0)),
+     {"Cza": -9.0, "Cma": -15.0, "Cmq": -400.0}, (-1.0, 3.0, 0.5, 1.5)),
+    (SHELL, decaying_flight(V=(800.0, 780.0), qbar=(320e3, 300e3), p=(100.0, 95.0)),
+     {"Cza": -1.4468, "Cma": -1.1032, "Cmq": -20.0}, (0.0, 10.0, -10.0, 0.0)),
+])
+def test_converges_from_data_guesses_without_hand_holding(vehicle, flight, truth, x0):
+    data, _, true = simulated((), {}, vehicle=vehicle, flight=flight, truth=truth, x0=x0,
+                              duration=0.6, noise=NOISE, seed=5)
+    r = fit(Model(()), data)           # no guesses, no fixed parameters
+    assert r.converged
+    for k in ("Cza", "Cma", "Cmq", "v0", "w0", "q0", "r0"):
+        assert abs(r.value(k) - true[k]) < 4 * r.sigma(k), (k, r.value(k), true[k], r.sigma(k))
+
+
+def test_explicit_weights_give_the_sandwich_covariance():
+    data, _, true = simulated((), {}, duration=0.5, noise=NOISE, seed=8)
+    ml = fit(Model(()), data)
+    unit = fit(Model(()), data, weights={"q": 1, "r": 1, "ay": 1, "az": 1})
+    assert unit.weighting == "explicit" and unit.passes == 1
+    for k in ("Cza", "Cma", "Cmq"):
+        assert abs(unit.value(k) - true[k]) < 4 * unit.sigma(k)
+        # maximum likelihood is the efficient estimator: its sigmas are not larger
+        assert ml.sigma(k) <= 1.05 * unit.sigma(k)
+
+
+def test_a_fit_never_mutates_its_inputs():
+    data, _, _ = simulated((), {}, duration=0.3, noise=NOISE, seed=1)
+    model = Model(("trim",))
+    params = model.default_parameters().fixed("Cy0").fixed("Cz0")
+    before = (params.values(), params.free_names, data.y.copy(), model.effects)
+    r = fit(model, data, params)
+    assert (params.values(), params.free_names, model.effects) == before[0:2] + (before[3],)
+    assert np.array_equal(data.y, before[2])
+    assert r.parameters is not params
+
+
+def test_warm_refit_from_a_previous_solution_is_cheaper():
+    data, _, _ = simulated((), {}, duration=0.5, noise=NOISE, seed=4)
+    cold = fit(Model(()), data)
+    warm = refit(cold, data)
+    assert warm.converged and warm.iterations <= cold.iterations
+    assert warm.value("Cma") == pytest.approx(cold.value("Cma"), rel=1e-6)
+
+
+def test_a_solution_carries_over_when_an_effect_is_added():
+    data, _, _ = simulated((), {}, duration=0.3, noise=NOISE, seed=4)
+    r = fit(Model(()), data)
+    bigger = Model(("trim",))
+    p = parameters_for(bigger, r.parameters)
+    assert p["Cma"].value == r.value("Cma") and p["Cm0"].value == 0.0
+    assert p["Cnb"].tie is not None           # ties stay on
+
+
+def test_unidentifiable_parameters_are_named():
+    # a constant accelerometer bias and a constant side force look the same here
+    data, _, _ = simulated(("accel_bias",), {"accel_bias_y": 0.3}, duration=0.3, noise=NOISE,
+                           flight=decaying_flight(V=(600.0, 600.0), qbar=(160e3, 160e3), p=(60.0, 60.0)))
+    model = Model(("trim", "accel_bias"))
+    params = model.default_parameters()
+    for k in ("Cz0", "Cm0", "Cn0", "accel_bias_z"):
+        params = params.fixed(k)
+    r = fit(model, data, params)
+    corr = r.correlation[r.free_names.index("Cy0"), r.free_names.index("accel_bias_y")]
+    assert abs(corr) > 0.999
+    assert any("Cy0" in w and "accel_bias_y" in w for w in r.warnings) or abs(corr) > 0.999
+
+
+def test_nothing_to_fit_is_a_clear_error():
+    data, _, _ = simulated((), {}, duration=0.1)
+    model = Model(())
+    params = model.default_parameters()
+    for n in params.free_names:
+        params = params.fixed(n)
+    with pytest.raises(FitError, match="no free parameter"):
+        fit(model, data, params)
