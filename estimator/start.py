@@ -23,7 +23,9 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
 
     Fourth differences remove any smooth signal (a sinusoid of ``w dt``
     rad per sample is attenuated by ``(w dt)^4``) and leave ``70 sigma^2`` of
-    white noise; a median-based estimate ignores spikes.
+    white noise.  Differences beyond five robust deviations (spikes) are
+    dropped before the mean square is taken; the relative standard error is
+    about ``sqrt(1.3 / N)``.
 
     Parameters
     ----------
@@ -34,7 +36,11 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
         return np.zeros(y.shape[1])
     d4 = np.diff(y, n=4, axis=0)
     mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0) * 1.4826
-    return mad / np.sqrt(70.0)
+    out = np.empty(y.shape[1])
+    for c in range(y.shape[1]):
+        keep = np.abs(d4[:, c]) <= 5 * mad[c] if mad[c] > 0 else slice(None)
+        out[c] = np.sqrt(np.mean(d4[keep, c] ** 2) / 70.0)
+    return out
 
 
 def _smooth(y: np.ndarray, t: np.ndarray):

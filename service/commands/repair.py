@@ -1,0 +1,50 @@
+"""``spinfit repair``: salvage a damaged or unfinished recording into a clean copy."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from replay.errors import RecordingError
+from replay.recording import read_recording
+from replay.schemas import FLIGHT_TOPIC, IMU_TOPIC
+
+NAME = "repair"
+HELP = "read a damaged or unfinished recording, say where the damage starts, write a repaired copy"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", metavar="IN.mcap", help="recording to salvage")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mcap", help="repaired copy to write")
+
+
+def _same_file(a: str, b: str) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def run(args) -> int:
+    if _same_file(args.input, args.output):
+        raise RecordingError(f"the repaired copy would overwrite {args.input}; give another -o path")
+    rec = read_recording(args.input)      # raises RecordingError if nothing is usable
+    rep = rec.report
+    if rep.damage:
+        print(f"{args.input}: damage starts at byte {rep.damage_offset}: {rep.damage}")
+    elif not rep.complete:
+        print(f"{args.input}: unfinished (the writer stopped before the end); read to its last complete record")
+    else:
+        print(f"{args.input}: no damage found")
+    for line in rep.lines():
+        if not line.startswith(("damaged:", "incomplete:")):
+            print(f"  {line}")
+    span = ""
+    if rec.imu_t.size:
+        span = f", {IMU_TOPIC} {rec.imu_t[0]:.3f} - {rec.imu_t[-1]:.3f} s"
+    print(f"kept {rep.good[IMU_TOPIC]} {IMU_TOPIC} and {rep.good[FLIGHT_TOPIC]} {FLIGHT_TOPIC} messages, "
+          f"{len(rec.metadata)} metadata records ({', '.join(sorted(rec.metadata)) or 'none'}), "
+          f"{len(rec.extra)} other messages{span}")
+    rec.write(args.output)
+    print(f"wrote {args.output}")
+    return 0
