@@ -106,8 +106,9 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
     model = model or result.model
     t0 = time.perf_counter()
     params = parameters_for(model, result.parameters)
+    sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
-                 kw.get("max_evaluations", 200), [])
+                 kw.get("max_evaluations", 200), [], sigma=sigma)
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -130,7 +131,8 @@ def _interior(x, lo, hi):
 
 
 def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
-           tol: float = 1e-9) -> FitResult:
+           tol: float = 1e-9, sigma=None) -> FitResult:
+    """One fit from ``params`` as given; ``sigma`` (4,) starts the ML noise passes."""
     names = params.free_names
     P = len(names)
     lo, hi = params.bounds()
@@ -143,6 +145,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             raise FitError("weights must be non-negative with at least one positive")
         sig = np.where(w > 0, 1.0 / np.sqrt(np.where(w > 0, w, 1.0)), np.inf)
         max_passes = 1
+    elif sigma is not None:
+        sig = np.maximum(np.asarray(sigma, dtype=float), floor)
     else:
         sig = np.maximum(noise_floor(data.y), floor)
 

@@ -208,6 +208,67 @@ def output_map(model, system, vals, t, c, names):
     return Cd, np.where(inside, -slope, 0.0), tau_col, (j, frac)
 
 
+KNOT_CHANGE = 2e-3
+"""Relative change of the system matrix between the knots of the sensitivity forcing."""
+
+
+def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
+    """``g[k] = L(F[k], dF[k]) z[k]``, the parameters' forcing of the sensitivities.
+
+    Where the intervals are equal and need no sub-steps, the Frechet
+    derivatives are formed as matrices at knots (wherever the system has
+    changed by ``KNOT_CHANGE`` since the last knot, so once for constant
+    conditions) and interpolated linearly between them, which keeps the
+    forcing's relative error near ``KNOT_CHANGE**2`` while costing one small
+    matrix product per sample.  Otherwise the Taylor series of the exact
+    action is summed per sample.
+
+    Returns
+    -------
+    ndarray (N-1, nz, Q)
+    """
+    K, nz, _ = F.shape
+    Q = len(other)
+    regular = K >= 8 and not s.any() and np.ptp(h) <= 1e-9 * h.mean()
+    if not regular or Q == 0:
+        def dF(b, idx):
+            return system.dM_times(b, idx) * (h if idx is None else h[idx])[:, None, None]
+        return propagate.expm_action(F, dF, z[:-1], None, other, s)[1]
+    step = np.linalg.norm(np.diff(F, axis=0), axis=(1, 2)) / np.maximum(np.linalg.norm(F[:-1], axis=(1, 2)), 1e-300)
+    walk = np.concatenate(([0.0], np.cumsum(step)))
+    knots = np.unique(np.concatenate(([0], np.searchsorted(walk, np.arange(0.0, walk[-1], KNOT_CHANGE)),
+                                      [K - 1])))
+    eye = np.eye(nz)
+    E = system.dM_times(np.tile(eye, (knots.size, 1)), np.repeat(knots, nz))   # (knots*nz, nz, Q)
+    E = E.reshape(knots.size, nz, nz, Q).transpose(0, 3, 2, 1) * h[0]         # (knots, Q, nz, nz)
+    L = propagate.frechet_batch(F[knots], E)                                   # (knots, Q, nz, nz)
+    # hat-function interpolation: each knot's matrix applied to the samples around it
+    zk = z[:-1]
+    out = np.zeros((K, Q * nz))
+    Lm = L.reshape(knots.size, Q * nz, nz)                  # rows (q, i)
+    edges = np.concatenate(([knots[0]], knots, [knots[-1]]))
+    for i, kn in enumerate(knots):
+        lo, hi = edges[i], edges[i + 2]
+        idx = np.arange(lo, hi + 1)
+        if idx.size == 0:
+            continue
+        wgt = np.ones(idx.size)
+        if kn > lo:
+            left = idx < kn
+            wgt[left] = (idx[left] - lo) / (kn - lo)
+        if hi > kn:
+            right = idx > kn
+            wgt[right] = (hi - idx[right]) / (hi - kn)
+        if i == 0:
+            wgt[idx < kn] = 1.0
+        if i == knots.size - 1:
+            wgt[idx > kn] = 1.0
+        keep = wgt > 0
+        idx, wgt = idx[keep], wgt[keep]
+        out[idx] += wgt[:, None] * (zk[idx] @ Lm[i].T)
+    return out.reshape(K, Q, nz).transpose(0, 2, 1)
+
+
 def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     """The exact propagation; with ``x_ref`` (N, 4) the model is linearised about it.
 
@@ -248,10 +309,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     if jacobian:
         S0 = (Z0[1:].imag / H_STEP).T                         # (nz, P)
 
-        def dF(b, idx):
-            return system.dM_times(b, idx) * (h if idx is None else h[idx])[:, None, None]
-
-        _, gq = propagate.expm_action(F, dF, z[:-1], None, other, s)
+        gq = sensitivity_forcing(system, F, h, z, other, s)
         g = np.zeros(gq.shape[:2] + (P,))
         g[:, :, other] = gq
         S = propagate.recur_affine(Phi, g, S0)

@@ -149,12 +149,40 @@ def expm_action(F, dF, v, dv, cols, s):
     scale = np.ldexp(1.0, -s)
     f = F * scale[:, None, None]
     w, dw = _action_once(f, dF, None, scale, v, dv, cols)
+    later = cols if dv is not None else np.arange(len(cols))   # dw then holds only ``cols``
     reps = np.left_shift(1, s)
     for i in range(1, int(reps.max()) if reps.size else 1):
         sel = np.nonzero(reps > i)[0]
-        w[sel], dw[sel] = _action_once(f[sel], dF, sel, scale[sel], w[sel],
-                                       None if dw is None else dw[sel], cols)
+        w[sel], dw[sel] = _action_once(f[sel], dF, sel, scale[sel], w[sel], dw[sel], later)
     return w, dw
+
+
+def frechet_batch(F: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """Frechet derivatives ``L(F[k], E[k, q])`` of the matrix exponential.
+
+    Upper-right block of ``expm([[F, E], [0, F]])`` by Taylor series:
+    ``Y_n = (F Y_{n-1} + E F^{n-1}/(n-1)!) / n``.  For ``rho(F) <= 1``.
+
+    Parameters
+    ----------
+    F : ndarray (K, n, n)
+    E : ndarray (K, Q, n, n)
+
+    Returns
+    -------
+    ndarray (K, Q, n, n)
+    """
+    T = np.broadcast_to(np.eye(F.shape[-1]), F.shape).copy()      # F^(n-1)/(n-1)!
+    Y = np.zeros(E.shape)
+    total = np.zeros(E.shape)
+    Fq = F[:, None]
+    for k in range(1, _MAX_TERMS):
+        Y = (Fq @ Y + E @ T[:, None]) / k
+        T = T @ F / k
+        total += Y
+        if np.max(np.abs(Y)) <= _DTOL * np.max(np.abs(total)):
+            break
+    return total
 
 
 def recur(Phi: np.ndarray, z0: np.ndarray) -> np.ndarray:

@@ -1,0 +1,224 @@
+"""Which missing effect explains the misfit: refit with each candidate added.
+
+For every catalog effect not in the model, the model with it is fitted from
+the current solution (warm start; several starts for the parameters that
+enter nonlinearly, placed relative to the vehicle's fast mode), and scored
+by maximum likelihood with the noise variances estimated per channel::
+
+    -2 log L = N sum_c log R_c + const
+    LR       = N sum_c log(R_c,before / R_c,after)          ~ chi2(k) if the effect is absent
+    dBIC     = -LR + k log(4 N)
+
+A candidate is significant when ``dBIC < -10`` (very strong evidence, Kass
+and Raftery 1995).  Two significant candidates are equivalent when the data
+cannot tell their predictions apart: their fitted outputs differ by less than a
+chi-square of 25 (five standard deviations) in the noise metric, or by less
+than 2% of what either changes.  Nothing here knows which effects ought to
+look alike: equivalence is measured on the predictions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import stats
+
+from . import effects as catalog
+from .effects.base import Stage
+from .errors import SpinfitError
+from .fit import _solve, parameters_for
+from .model import Model
+from .results import FitResult
+from .vehicle import FlightData
+
+SIGNIFICANT_BIC = -10.0
+EQUIVALENT_CHI2 = 25.0
+EQUIVALENT_SHARE = 0.02
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One effect tried on top of the current model.
+
+    Attributes
+    ----------
+    effect : str
+    result : FitResult or None
+        The refit (None if it failed; see ``error``).
+    lr : float
+        Likelihood-ratio statistic against the current model.
+    dof : int
+        Parameters the effect adds.
+    p_value : float
+    delta_bic : float
+    significant : bool
+    equivalent_to : tuple of str
+        Candidates whose predictions the data cannot tell apart from this one's.
+    unidentified : tuple of str
+        Parameters of the refit the data do not determine.
+    error : str or None
+    """
+
+    effect: str
+    result: FitResult | None
+    lr: float
+    dof: int
+    p_value: float
+    delta_bic: float
+    significant: bool
+    equivalent_to: tuple[str, ...] = ()
+    unidentified: tuple[str, ...] = ()
+    error: str | None = None
+    _change: float = field(default=0.0, repr=False)
+
+    @property
+    def parameters(self) -> dict:
+        if self.result is None:
+            return {}
+        names = catalog.REGISTRY[self.effect].parameters
+        return {p.name: (self.result.value(p.name), self.result.sigma(p.name)) for p in names}
+
+    @property
+    def rms_after(self) -> dict:
+        if self.result is None:
+            return {}
+        return {c: s.rms for c, s in self.result.channels.items()}
+
+    def to_dict(self) -> dict:
+        return {
+            "effect": self.effect,
+            "significant": self.significant,
+            "delta_bic": self.delta_bic,
+            "lr": self.lr,
+            "dof": self.dof,
+            "p_value": self.p_value,
+            "parameters": {k: {"value": v, "sigma": s} for k, (v, s) in self.parameters.items()},
+            "rms_after": self.rms_after,
+            "equivalent_to": list(self.equivalent_to),
+            "unidentified": list(self.unidentified),
+            "converged": None if self.result is None else self.result.converged,
+            "error": self.error,
+        }
+
+
+def log_likelihood(result: FitResult) -> float:
+    """Concentrated Gaussian log-likelihood (per-channel variances at their ML values)."""
+    n = result.samples
+    R = np.array([max(s.rms, 1e-300) ** 2 for s in result.channels.values()])
+    return float(-0.5 * n * np.sum(np.log(R)) - 0.5 * n * len(R) * (1 + math.log(2 * math.pi)))
+
+
+def unidentified(result: FitResult, names=None) -> tuple[str, ...]:
+    """Free parameters with a sigma as large as their value or a correlation near one."""
+    names = result.free_names if names is None else names
+    corr = result.correlation
+    free = result.free_names
+    out = []
+    for n in names:
+        if n not in free:
+            continue
+        i = free.index(n)
+        v, s = result.value(n), result.sigma(n)
+        others = [abs(corr[i, j]) for j in range(len(free)) if j != i]
+        if (s is not None and abs(v) > 0 and s >= abs(v)) or (others and max(others) > 0.995) \
+                or (s is not None and not np.isfinite(s)) or (s is not None and s > 1e10):
+            out.append(n)
+    return tuple(out)
+
+
+def _starts(effect, base: FitResult, fast_omega: float):
+    """Starting values for an effect's parameters that enter nonlinearly."""
+    cls = catalog.REGISTRY[effect]
+    if cls.stage == Stage.DYNAMICS:
+        lo, hi = cls.parameters[0].bounds
+        return [{cls.wn: float(np.clip(k * fast_omega, lo * 1.01, hi * 0.99)), cls.zeta: 0.7}
+                for k in (1.2, 2.0, 4.0, 8.0)]
+    if cls.stage == Stage.DELAY:
+        return [{cls.tau: k / fast_omega} for k in (0.05, 0.3)]
+    return [{}]
+
+
+def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
+               fast_omega: float, max_passes: int = 4) -> FitResult:
+    """Refit with ``effect`` added, from the current solution (best of a few starts)."""
+    bigger = model.with_effect(effect)
+    params = parameters_for(bigger, base.parameters)
+    sigma = [c.sigma for c in base.channels.values()]
+    best = None
+    starts = _starts(effect, base, fast_omega)
+    for values in starts:
+        p = params.with_values(values) if values else params
+        try:
+            r = _solve(bigger, data, p, None, 1 if len(starts) > 1 else max_passes,
+                       40 if len(starts) > 1 else 100, [], tol=1e-8, sigma=sigma)
+        except SpinfitError:
+            continue
+        if best is None or r.cost < best.cost:
+            best = r
+    if best is None:
+        raise SpinfitError(f"the model with {effect} could not be fitted")
+    if len(starts) > 1:
+        best = _solve(bigger, data, best.parameters, None, max_passes, 100, list(best.warnings),
+                      tol=1e-8, sigma=sigma)
+    return best
+
+
+def _distance(a: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> float:
+    return float(np.sum(((a - b) / sigma) ** 2))
+
+
+def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
+         effects=None, sigma: np.ndarray | None = None) -> tuple[Candidate, ...]:
+    """Every candidate effect, best first (largest likelihood gain).
+
+    Parameters
+    ----------
+    model, data, base
+        The current model, its data and its fit.
+    fast_omega : float
+        The vehicle's fast body-axis mode (rad/s), to place starting values.
+    effects : iterable of str, optional
+        Candidates to try (default: every catalog effect not in the model).
+    sigma : ndarray (4,), optional
+        Noise level per channel for the equivalence metric (default: the
+        base fit's residual RMS).
+    """
+    effects = [e for e in (effects or catalog.names()) if e not in model.effects]
+    sigma = np.array([s.rms for s in base.channels.values()]) if sigma is None else sigma
+    sigma = np.where(sigma > 0, sigma, 1e-300)
+    ll0 = log_likelihood(base)
+    n_obs = 4 * base.samples
+    out = []
+    for e in effects:
+        k = len(catalog.REGISTRY[e].parameters)
+        try:
+            r = try_effect(model, data, base, e, fast_omega)
+        except SpinfitError as exc:
+            out.append(Candidate(e, None, 0.0, k, 1.0, float("inf"), False, error=str(exc)))
+            continue
+        lr = max(0.0, 2.0 * (log_likelihood(r) - ll0))
+        dbic = -lr + k * math.log(n_obs)
+        bad = unidentified(r, [p.name for p in catalog.REGISTRY[e].parameters])
+        sig = bool(dbic < SIGNIFICANT_BIC and r.converged)
+        change = _distance(r.prediction, base.prediction, sigma)
+        out.append(Candidate(e, r, lr, k, float(stats.chi2.sf(lr, k)), dbic, sig,
+                             unidentified=bad, _change=change))
+    out.sort(key=lambda c: (-c.lr, c.dof))
+    return _with_equivalence(out, sigma)
+
+
+def _with_equivalence(cands: list[Candidate], sigma: np.ndarray) -> tuple[Candidate, ...]:
+    improving = [c for c in cands if c.significant]
+    links: dict[str, list[str]] = {c.effect: [] for c in cands}
+    for i, a in enumerate(improving):
+        for b in improving[i + 1:]:
+            d = _distance(a.result.prediction, b.result.prediction, sigma)
+            scale = min(a._change, b._change)
+            if d < EQUIVALENT_CHI2 or d < EQUIVALENT_SHARE * scale:
+                if abs(a.lr - b.lr) < max(EQUIVALENT_CHI2, 0.05 * max(a.lr, b.lr)):
+                    links[a.effect].append(b.effect)
+                    links[b.effect].append(a.effect)
+    return tuple(replace(c, equivalent_to=tuple(links[c.effect])) for c in cands)
+
