@@ -11,10 +11,10 @@ by maximum likelihood with the noise variances estimated per channel::
 
 A candidate is significant when ``dBIC < -10`` (very strong evidence, Kass
 and Raftery 1995).  Two significant candidates are equivalent when the data
-cannot tell their predictions apart: their fitted outputs differ by less than a
-chi-square of 25 (five standard deviations) in the noise metric, or by less
-than 2% of what either changes.  Nothing here knows which effects ought to
-look alike: equivalence is measured on the predictions.
+do not prefer one over the other with very strong evidence: their fitted
+predictions explain the measurements to within a BIC of 10 of each other.
+Nothing here knows which effects ought to look alike: equivalence is
+measured on what each prediction achieves.
 """
 
 from __future__ import annotations
@@ -34,8 +34,7 @@ from .results import FitResult
 from .vehicle import FlightData
 
 SIGNIFICANT_BIC = -10.0
-EQUIVALENT_CHI2 = 25.0
-EQUIVALENT_SHARE = 0.02
+EQUIVALENT_BIC = 10.0
 
 
 @dataclass(frozen=True)
@@ -128,41 +127,58 @@ def unidentified(result: FitResult, names=None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _starts(effect, base: FitResult, fast_omega: float):
-    """Starting values for an effect's parameters that enter nonlinearly."""
+def _starts(effect, fast_omega: float, lag_deg: float | None):
+    """Starting values for an effect's parameters that enter nonlinearly.
+
+    An instrument or a delay shows as a phase lag at the fast mode: a
+    second-order instrument of damping 0.7 lags ``atan2(1.4 r, 1 - r^2)`` at
+    ``r = omega / wn``, a delay ``omega tau``.  The measured lag places the
+    first start; a spread of others follows in case the lag misleads.
+    """
     cls = catalog.REGISTRY[effect]
+    lag = None if lag_deg is None or lag_deg >= -0.5 else np.radians(-lag_deg)
     if cls.stage == Stage.DYNAMICS:
         lo, hi = cls.parameters[0].bounds
+        ratios = [4.0, 1.5]
+        if lag is not None and lag < np.pi:
+            # solve atan2(1.4 r, 1 - r^2) = lag for r
+            r = np.linspace(1e-3, 20, 20000)
+            phase = np.arctan2(1.4 * r, 1 - r * r)
+            ratios = [1.0 / r[np.argmin(np.abs(phase - lag))]] + ratios
         return [{cls.wn: float(np.clip(k * fast_omega, lo * 1.01, hi * 0.99)), cls.zeta: 0.7}
-                for k in (1.2, 2.0, 4.0, 8.0)]
+                for k in ratios]
     if cls.stage == Stage.DELAY:
-        return [{cls.tau: k / fast_omega} for k in (0.05, 0.3)]
+        hi = cls.parameters[0].bounds[1]
+        taus = [0.05 / fast_omega] if lag is None else [min(lag / fast_omega, 0.9 * hi), 0.05 / fast_omega]
+        return [{cls.tau: t} for t in taus]
     return [{}]
 
 
 def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
-               fast_omega: float, max_passes: int = 4) -> FitResult:
-    """Refit with ``effect`` added, from the current solution (best of a few starts)."""
+               fast_omega: float, lag_deg: float | None = None, max_passes: int = 3) -> FitResult:
+    """Refit with ``effect`` added, from the current solution (best of its starts).
+
+    Each start gets a short fit; the best is then fitted to convergence.
+    The noise passes start from the current fit's noise levels.
+    """
     bigger = model.with_effect(effect)
     params = parameters_for(bigger, base.parameters)
     sigma = [c.sigma for c in base.channels.values()]
+    starts = _starts(effect, fast_omega, lag_deg)
     best = None
-    starts = _starts(effect, base, fast_omega)
     for values in starts:
         p = params.with_values(values) if values else params
         try:
-            r = _solve(bigger, data, p, None, 1 if len(starts) > 1 else max_passes,
-                       40 if len(starts) > 1 else 100, [], tol=1e-8, sigma=sigma)
+            r = _solve(bigger, data, p, None, 1, 25 if len(starts) > 1 else 100, [], tol=1e-7,
+                       sigma=sigma)
         except SpinfitError:
             continue
         if best is None or r.cost < best.cost:
             best = r
     if best is None:
         raise SpinfitError(f"the model with {effect} could not be fitted")
-    if len(starts) > 1:
-        best = _solve(bigger, data, best.parameters, None, max_passes, 100, list(best.warnings),
-                      tol=1e-8, sigma=sigma)
-    return best
+    return _solve(bigger, data, best.parameters, None, max_passes, 100, list(best.warnings),
+                  tol=1e-7, sigma=[c.sigma for c in best.channels.values()])
 
 
 def _distance(a: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> float:
@@ -170,7 +186,7 @@ def _distance(a: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> float:
 
 
 def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
-         effects=None, sigma: np.ndarray | None = None) -> tuple[Candidate, ...]:
+         effects=None, sigma: np.ndarray | None = None, lags: dict | None = None) -> tuple[Candidate, ...]:
     """Every candidate effect, best first (largest likelihood gain).
 
     Parameters
@@ -182,8 +198,11 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
     effects : iterable of str, optional
         Candidates to try (default: every catalog effect not in the model).
     sigma : ndarray (4,), optional
-        Noise level per channel for the equivalence metric (default: the
+        Noise level per channel for the prediction distances (default: the
         base fit's residual RMS).
+    lags : dict, optional
+        Instrument group -> phase (deg) of its measurements against the model
+        at the fast mode, to start dynamics and delays from.
     """
     effects = [e for e in (effects or catalog.names()) if e not in model.effects]
     sigma = np.array([s.rms for s in base.channels.values()]) if sigma is None else sigma
@@ -194,7 +213,8 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
     for e in effects:
         k = len(catalog.REGISTRY[e].parameters)
         try:
-            r = try_effect(model, data, base, e, fast_omega)
+            group = catalog.REGISTRY[e].group
+            r = try_effect(model, data, base, e, fast_omega, (lags or {}).get(group))
         except SpinfitError as exc:
             out.append(Candidate(e, None, 0.0, k, 1.0, float("inf"), False, error=str(exc)))
             continue
@@ -210,15 +230,12 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
 
 
 def _with_equivalence(cands: list[Candidate], sigma: np.ndarray) -> tuple[Candidate, ...]:
-    improving = [c for c in cands if c.significant]
+    """Link significant candidates whose evidence differs by less than ``EQUIVALENT_BIC``."""
+    sig = [c for c in cands if c.significant]
     links: dict[str, list[str]] = {c.effect: [] for c in cands}
-    for i, a in enumerate(improving):
-        for b in improving[i + 1:]:
-            d = _distance(a.result.prediction, b.result.prediction, sigma)
-            scale = min(a._change, b._change)
-            if d < EQUIVALENT_CHI2 or d < EQUIVALENT_SHARE * scale:
-                if abs(a.lr - b.lr) < max(EQUIVALENT_CHI2, 0.05 * max(a.lr, b.lr)):
-                    links[a.effect].append(b.effect)
-                    links[b.effect].append(a.effect)
+    for i, a in enumerate(sig):
+        for b in sig[i + 1:]:
+            if abs(a.delta_bic - b.delta_bic) < EQUIVALENT_BIC:
+                links[a.effect].append(b.effect)
+                links[b.effect].append(a.effect)
     return tuple(replace(c, equivalent_to=tuple(links[c.effect])) for c in cands)
-

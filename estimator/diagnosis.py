@@ -241,7 +241,13 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     tol = 0.05 + 3 * analysis.noise_floor_precision
     at_floor = {c: bool(ch.rms <= (1 + tol) * ch.noise_floor) for c, ch in analysis.channels.items()}
     fast = analysis.modes[0].omega if analysis.modes else 60.0
-    cands = rank(model, data, result, fast, effects=candidates, sigma=np.maximum(floor, 1e-300))
+    lags = {}
+    for g in GROUPS:
+        pg = _group_gain(analysis, g, "fast") if analysis.modes else None
+        if pg is not None:
+            lags[g] = pg[0]
+    cands = rank(model, data, result, fast, effects=candidates, sigma=np.maximum(floor, 1e-300),
+                 lags=lags)
     unid = unidentified(result)
     evidence = _evidence(analysis, at_floor)
     conclusion, adequate = _conclusion(cands, at_floor, unid)

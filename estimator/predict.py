@@ -215,13 +215,12 @@ KNOT_CHANGE = 2e-3
 def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
     """``g[k] = L(F[k], dF[k]) z[k]``, the parameters' forcing of the sensitivities.
 
-    Where the intervals are equal and need no sub-steps, the Frechet
-    derivatives are formed as matrices at knots (wherever the system has
-    changed by ``KNOT_CHANGE`` since the last knot, so once for constant
-    conditions) and interpolated linearly between them, which keeps the
-    forcing's relative error near ``KNOT_CHANGE**2`` while costing one small
-    matrix product per sample.  Otherwise the Taylor series of the exact
-    action is summed per sample.
+    The Frechet derivatives are formed as matrices at knots, wherever a row
+    of the interval's ``F = M h`` has changed by ``KNOT_CHANGE`` since the last knot
+    (once for constant conditions and sampling), and interpolated linearly
+    between knots: a relative error near ``KNOT_CHANGE**2`` for one small
+    matrix product per sample.  When the knots would be too many (jittery
+    sampling), the Taylor series of the exact action is summed per sample.
 
     Returns
     -------
@@ -229,19 +228,20 @@ def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
     """
     K, nz, _ = F.shape
     Q = len(other)
-    regular = K >= 8 and not s.any() and np.ptp(h) <= 1e-9 * h.mean()
-    if not regular or Q == 0:
-        def dF(b, idx):
-            return system.dM_times(b, idx) * (h if idx is None else h[idx])[:, None, None]
-        return propagate.expm_action(F, dF, z[:-1], None, other, s)[1]
-    step = np.linalg.norm(np.diff(F, axis=0), axis=(1, 2)) / np.maximum(np.linalg.norm(F[:-1], axis=(1, 2)), 1e-300)
+    # the largest relative change of any row of F (each row on its own scale)
+    rows = np.maximum(np.linalg.norm(F[:-1], axis=2), 1e-300)
+    step = np.max(np.linalg.norm(np.diff(F, axis=0), axis=2) / rows, axis=1)
     walk = np.concatenate(([0.0], np.cumsum(step)))
     knots = np.unique(np.concatenate(([0], np.searchsorted(walk, np.arange(0.0, walk[-1], KNOT_CHANGE)),
                                       [K - 1])))
+    if Q == 0 or K < 8 or knots.size > K / 8:
+        def dF(b, idx):
+            return system.dM_times(b, idx) * (h if idx is None else h[idx])[:, None, None]
+        return propagate.expm_action(F, dF, z[:-1], None, other, s)[1]
     eye = np.eye(nz)
     E = system.dM_times(np.tile(eye, (knots.size, 1)), np.repeat(knots, nz))   # (knots*nz, nz, Q)
-    E = E.reshape(knots.size, nz, nz, Q).transpose(0, 3, 2, 1) * h[0]         # (knots, Q, nz, nz)
-    L = propagate.frechet_batch(F[knots], E)                                   # (knots, Q, nz, nz)
+    E = E.reshape(knots.size, nz, nz, Q).transpose(0, 3, 2, 1) * h[knots, None, None, None]
+    _, L = propagate.frechet_batch(F[knots], E, s[knots])                      # (knots, Q, nz, nz)
     # hat-function interpolation: each knot's matrix applied to the samples around it
     zk = z[:-1]
     out = np.zeros((K, Q * nz))

@@ -157,32 +157,48 @@ def expm_action(F, dF, v, dv, cols, s):
     return w, dw
 
 
-def frechet_batch(F: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """Frechet derivatives ``L(F[k], E[k, q])`` of the matrix exponential.
+def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
+    """``expm(F[k])`` and the Frechet derivatives ``L(F[k], E[k, q])``.
 
-    Upper-right block of ``expm([[F, E], [0, F]])`` by Taylor series:
-    ``Y_n = (F Y_{n-1} + E F^{n-1}/(n-1)!) / n``.  For ``rho(F) <= 1``.
+    Upper-right block of ``expm([[F, E], [0, F]])``: Taylor series of
+    ``F / 2**s`` (``Y_n = (F Y_{n-1} + E F^{n-1}/(n-1)!) / n``), then ``s``
+    doublings ``L(2X, 2E) = e^X L(X, E) + L(X, E) e^X``.
 
     Parameters
     ----------
     F : ndarray (K, n, n)
     E : ndarray (K, Q, n, n)
+    s : ndarray of int (K,), optional
+        Halvings (see :func:`substeps`).
 
     Returns
     -------
-    ndarray (K, Q, n, n)
+    expF : ndarray (K, n, n)
+    L : ndarray (K, Q, n, n)
     """
-    T = np.broadcast_to(np.eye(F.shape[-1]), F.shape).copy()      # F^(n-1)/(n-1)!
+    s = np.zeros(F.shape[0], dtype=int) if s is None else s
+    scale = np.ldexp(1.0, -s)
+    f = F * scale[:, None, None]
+    e = E * scale[:, None, None, None]
+    T = np.broadcast_to(np.eye(F.shape[-1]), F.shape).copy()      # f^(n-1)/(n-1)!
+    expf = T.copy()
     Y = np.zeros(E.shape)
     total = np.zeros(E.shape)
-    Fq = F[:, None]
+    fq = f[:, None]
     for k in range(1, _MAX_TERMS):
-        Y = (Fq @ Y + E @ T[:, None]) / k
-        T = T @ F / k
+        Y = (fq @ Y + e @ T[:, None]) / k
+        T = T @ f / k
+        expf += T
         total += Y
-        if np.max(np.abs(Y)) <= _DTOL * np.max(np.abs(total)):
+        if np.max(np.abs(Y)) <= _DTOL * np.max(np.abs(total)) and \
+                np.max(np.abs(T)) <= _TOL * np.max(np.abs(expf)):
             break
-    return total
+    for i in range(int(s.max()) if s.size else 0):
+        sel = s > i
+        X, Lx = expf[sel], total[sel]
+        total[sel] = X[:, None] @ Lx + Lx @ X[:, None]
+        expf[sel] = X @ X
+    return expf, total
 
 
 def recur(Phi: np.ndarray, z0: np.ndarray) -> np.ndarray:

@@ -79,7 +79,7 @@ def test_sensitivities_agree_with_finite_differences(name):
         ps = ps.freed("Cyb")          # release a tie too: the Jacobian must follow it
     pred = predict(model, ps, data)
     theta = ps.vector()
-    tol = 2e-2 if not model.linear else 1e-5
+    tol = 2e-2 if not model.linear else 5e-5   # knots interpolate the forcing to ~1e-5
     for i, n in enumerate(ps.free_names):
         step = 1e-6 * max(1.0, abs(theta[i]))
         d = np.zeros_like(theta)
@@ -106,3 +106,20 @@ def test_a_simulation_with_the_effect_is_fitted_back_to_its_truth(name):
         assert sig < 0.25 * abs(v), (k, sig)               # and the data do determine it
     for c, s in NOISE.items():
         assert result.channels[c].rms < 1.1 * s, (c, result.channels[c].rms)
+
+
+def test_sensitivities_agree_when_intervals_are_split():
+    # instruments far faster than the sampling: every interval is taken in sub-steps
+    data, _, true = simulated(("gyro_dynamics", "gyro_delay"), {"gyro_wn": 2500.0, "gyro_zeta": 0.6,
+                                                                "gyro_delay": 0.0023}, duration=0.1)
+    model = Model(("gyro_dynamics", "gyro_delay"))
+    ps = at_truth(model, true)
+    pred = predict(model, ps, data)
+    theta = ps.vector()
+    for i, n in enumerate(ps.free_names):
+        step = 1e-6 * max(1.0, abs(theta[i]))
+        d = np.zeros_like(theta)
+        d[i] = step
+        fd = (predict(model, ps, data, theta + d, False).y
+              - predict(model, ps, data, theta - d, False).y) / (2 * step)
+        assert np.abs(fd - pred.jac[:, :, i]).max() < 1e-5 * np.abs(fd).max(), n
