@@ -9,18 +9,19 @@ by maximum likelihood with the noise variances estimated per channel::
     LR       = N sum_c log(R_c,before / R_c,after)          ~ chi2(k) if the effect is absent
     dBIC     = -LR + k log(4 N)
 
-A candidate is significant when ``dBIC < -10`` (very strong evidence, Kass
-and Raftery 1995).  Two significant candidates are equivalent when the data
-do not prefer one over the other with very strong evidence: their fitted
-predictions explain the measurements to within a BIC of 10 of each other.
-Nothing here knows which effects ought to look alike: equivalence is
-measured on what each prediction achieves.
+Candidates are ranked by ``dBIC`` (best first); one is significant when
+``dBIC < -10`` (very strong evidence, Kass and Raftery 1995).  Two
+significant candidates are equivalent when their fitted predictions explain
+the measurements equally well: their likelihood-ratio statistics differ by
+less than 10, whatever their number of parameters.  Nothing here knows which
+effects ought to look alike: equivalence is measured on what each
+prediction achieves.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import stats
@@ -34,7 +35,7 @@ from .results import FitResult
 from .vehicle import FlightData
 
 SIGNIFICANT_BIC = -10.0
-EQUIVALENT_BIC = 10.0
+EQUIVALENT_LR = 10.0
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,6 @@ class Candidate:
     equivalent_to: tuple[str, ...] = ()
     unidentified: tuple[str, ...] = ()
     error: str | None = None
-    _change: float = field(default=0.0, repr=False)
 
     @property
     def parameters(self) -> dict:
@@ -110,7 +110,13 @@ def log_likelihood(result: FitResult) -> float:
 
 
 def unidentified(result: FitResult, names=None) -> tuple[str, ...]:
-    """Free parameters with a sigma as large as their value or a correlation near one."""
+    """Free parameters the data do not determine.
+
+    A parameter is not identified when it is correlated with another beyond
+    0.995, or when its standard deviation is as large as its value and as
+    large as a hundredth of its physical range (so that a value well
+    determined to be near zero is not flagged).
+    """
     names = result.free_names if names is None else names
     corr = result.correlation
     free = result.free_names
@@ -120,9 +126,11 @@ def unidentified(result: FitResult, names=None) -> tuple[str, ...]:
             continue
         i = free.index(n)
         v, s = result.value(n), result.sigma(n)
+        lo, hi = result.parameters[n].declaration.bounds
+        span = hi - lo
         others = [abs(corr[i, j]) for j in range(len(free)) if j != i]
-        if (s is not None and abs(v) > 0 and s >= abs(v)) or (others and max(others) > 0.995) \
-                or (s is not None and not np.isfinite(s)) or (s is not None and s > 1e10):
+        if s is None or not np.isfinite(s) or (others and max(others) > 0.995) \
+                or (s >= abs(v) and s >= 0.01 * span):
             out.append(n)
     return tuple(out)
 
@@ -181,13 +189,9 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
                   tol=1e-7, sigma=[c.sigma for c in best.channels.values()])
 
 
-def _distance(a: np.ndarray, b: np.ndarray, sigma: np.ndarray) -> float:
-    return float(np.sum(((a - b) / sigma) ** 2))
-
-
 def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
-         effects=None, sigma: np.ndarray | None = None, lags: dict | None = None) -> tuple[Candidate, ...]:
-    """Every candidate effect, best first (largest likelihood gain).
+         effects=None, lags: dict | None = None) -> tuple[Candidate, ...]:
+    """Every candidate effect, best first (lowest dBIC).
 
     Parameters
     ----------
@@ -197,16 +201,11 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
         The vehicle's fast body-axis mode (rad/s), to place starting values.
     effects : iterable of str, optional
         Candidates to try (default: every catalog effect not in the model).
-    sigma : ndarray (4,), optional
-        Noise level per channel for the prediction distances (default: the
-        base fit's residual RMS).
     lags : dict, optional
         Instrument group -> phase (deg) of its measurements against the model
         at the fast mode, to start dynamics and delays from.
     """
     effects = [e for e in (effects or catalog.names()) if e not in model.effects]
-    sigma = np.array([s.rms for s in base.channels.values()]) if sigma is None else sigma
-    sigma = np.where(sigma > 0, sigma, 1e-300)
     ll0 = log_likelihood(base)
     n_obs = 4 * base.samples
     out = []
@@ -222,20 +221,19 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
         dbic = -lr + k * math.log(n_obs)
         bad = unidentified(r, [p.name for p in catalog.REGISTRY[e].parameters])
         sig = bool(dbic < SIGNIFICANT_BIC and r.converged)
-        change = _distance(r.prediction, base.prediction, sigma)
         out.append(Candidate(e, r, lr, k, float(stats.chi2.sf(lr, k)), dbic, sig,
-                             unidentified=bad, _change=change))
-    out.sort(key=lambda c: (-c.lr, c.dof))
-    return _with_equivalence(out, sigma)
+                             unidentified=bad))
+    out.sort(key=lambda c: (c.delta_bic, c.dof))
+    return _with_equivalence(out)
 
 
-def _with_equivalence(cands: list[Candidate], sigma: np.ndarray) -> tuple[Candidate, ...]:
-    """Link significant candidates whose evidence differs by less than ``EQUIVALENT_BIC``."""
+def _with_equivalence(cands: list[Candidate]) -> tuple[Candidate, ...]:
+    """Link significant candidates whose likelihoods differ by less than ``EQUIVALENT_LR``."""
     sig = [c for c in cands if c.significant]
     links: dict[str, list[str]] = {c.effect: [] for c in cands}
     for i, a in enumerate(sig):
         for b in sig[i + 1:]:
-            if abs(a.delta_bic - b.delta_bic) < EQUIVALENT_BIC:
+            if abs(a.lr - b.lr) < EQUIVALENT_LR:
                 links[a.effect].append(b.effect)
                 links[b.effect].append(a.effect)
     return tuple(replace(c, equivalent_to=tuple(links[c.effect])) for c in cands)

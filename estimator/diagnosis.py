@@ -102,16 +102,17 @@ class Diagnosis:
             lines.append("modes (body axes): " + ", ".join(
                 f"{m.name} {m.omega:.1f} rad/s ({m.hz:.1f} Hz, damping {m.damping:.2f} 1/s)" for m in a.modes))
         if self.candidates:
-            lines += ["", f"{'candidate':<20}{'dBIC':>11}{'signif.':>9}  rms after (q, r, ay, az)   parameters"]
+            lines += ["", f"{'candidate':<20}{'dBIC':>11}{'signif.':>9}  {'rms after (q, r, ay, az)':<34}parameters"]
             for c in self.candidates:
                 if c.result is None:
                     lines.append(f"{c.effect:<20}{'failed':>11}  {c.error}")
                     continue
                 rms = ", ".join(f"{v:.3g}" for v in c.rms_after.values())
                 pars = ", ".join(f"{k}={v:.4g}±{s:.2g}" for k, (v, s) in c.parameters.items())
-                eq = f"  ~ {', '.join(c.equivalent_to)}" if c.equivalent_to else ""
+                eq = f"  ~ equivalent to {', '.join(c.equivalent_to)}" if c.equivalent_to else ""
+                unid = f"  (not identified: {', '.join(c.unidentified)})" if c.unidentified else ""
                 lines.append(f"{c.effect:<20}{c.delta_bic:>11.1f}{'yes' if c.significant else 'no':>9}  "
-                             f"{rms:<27}{pars}{eq}")
+                             f"{rms:<34}{pars}{eq}{unid}")
         lines += ["", self.summary]
         return "\n".join(lines)
 
@@ -212,9 +213,9 @@ def _conclusion(cands, at_floor, unid) -> tuple[str, bool]:
                 f"rms after (q, r, ay, az) {rms}")
     if best.unidentified:
         text += f"; but the data do not identify {', '.join(best.unidentified)}"
-    others = [c.effect for c in sig[1:] if c.effect not in equiv]
+    others = [c for c in sig[1:] if c.effect not in equiv]
     if others:
-        text += f". Also significant: {', '.join(others)}"
+        text += ". Weaker, also significant: " + ", ".join(f"{c.effect} (dBIC {c.delta_bic:.0f})" for c in others)
     return text, False
 
 
@@ -246,8 +247,7 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
         pg = _group_gain(analysis, g, "fast") if analysis.modes else None
         if pg is not None:
             lags[g] = pg[0]
-    cands = rank(model, data, result, fast, effects=candidates, sigma=np.maximum(floor, 1e-300),
-                 lags=lags)
+    cands = rank(model, data, result, fast, effects=candidates, lags=lags)
     unid = unidentified(result)
     evidence = _evidence(analysis, at_floor)
     conclusion, adequate = _conclusion(cands, at_floor, unid)

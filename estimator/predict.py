@@ -219,8 +219,9 @@ def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
     of the interval's ``F = M h`` has changed by ``KNOT_CHANGE`` since the last knot
     (once for constant conditions and sampling), and interpolated linearly
     between knots: a relative error near ``KNOT_CHANGE**2`` for one small
-    matrix product per sample.  When the knots would be too many (jittery
-    sampling), the Taylor series of the exact action is summed per sample.
+    matrix product per sample.  When the knots would cost more than the
+    per-sample Taylor series of the exact action (jittery sampling, few
+    sub-steps), that is summed instead.
 
     Returns
     -------
@@ -234,7 +235,10 @@ def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
     walk = np.concatenate(([0.0], np.cumsum(step)))
     knots = np.unique(np.concatenate(([0], np.searchsorted(walk, np.arange(0.0, walk[-1], KNOT_CHANGE)),
                                       [K - 1])))
-    if Q == 0 or K < 8 or knots.size > K / 8:
+    # a knot costs about nz times a sample's Taylor pass, but sub-steps multiply only the latter
+    terms = 14
+    smax = int(s.max()) if s.size else 0
+    if Q == 0 or K < 8 or knots.size * nz * (terms + smax) > K * terms * 2 ** smax:
         def dF(b, idx):
             return system.dM_times(b, idx) * (h if idx is None else h[idx])[:, None, None]
         return propagate.expm_action(F, dF, z[:-1], None, other, s)[1]

@@ -1,0 +1,191 @@
+"""Model discovery on data with a hidden effect (the independent simulator's truth)."""
+
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from estimator import effects as catalog
+from estimator.diagnosis import auto, diagnose
+from estimator.model import Model
+from helpers import ROCKET, SHELL, decaying_flight, simulated
+
+NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
+SIGMA = np.array([NOISE[c] for c in ("q", "r", "ay", "az")])
+
+CONFIGS = {
+    # vehicle, flight, coefficients, initial state
+    "rocket": (ROCKET, decaying_flight(), {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0}, (2.0, 6.0, 3.0, -1.0)),
+    "slow rocket": (ROCKET, decaying_flight(V=(350.0, 310.0), qbar=(70e3, 52e3), p=(30.0, 36.0)),
+                    {"Cza": -6.0, "Cma": -12.0, "Cmq": -60.0}, (-1.0, 4.0, 2.0, 1.5)),
+    "shell": (SHELL, decaying_flight(V=(800.0, 770.0), qbar=(320e3, 295e3), p=(100.0, 96.0)),
+              {"Cza": -1.4468, "Cma": -1.1032, "Cmq": -20.0}, (0.0, 10.0, -10.0, 0.0)),
+}
+
+HIDDEN = {   # effect: (config, true values) -- vehicles, conditions and sizes vary
+    "trim": ("slow rocket", {"Cy0": -0.002, "Cz0": 0.001, "Cm0": 0.004, "Cn0": -0.003}),
+    "magnus": ("rocket", {"Cnpa": 8.0, "Cypa": 5.0}),
+    "cubic_stiffness": ("rocket", {"Cma3": -300.0}),
+    "gyro_dynamics": ("shell", {"gyro_wn": 200.0, "gyro_zeta": 0.7}),
+    "accel_dynamics": ("rocket", {"accel_wn": 300.0, "accel_zeta": 0.7}),
+    "gyro_bias": ("slow rocket", {"gyro_bias_q": 0.02, "gyro_bias_r": -0.015}),
+    "accel_bias": ("shell", {"accel_bias_y": 0.6, "accel_bias_z": -0.4}),
+    "gyro_delay": ("slow rocket", {"gyro_delay": 0.004}),
+    "accel_delay": ("rocket", {"accel_delay": 0.0015}),
+    "accel_lever_arm": ("slow rocket", {"accel_x": 0.3}),
+    "gyro_misalignment": ("shell", {"gyro_roll_misalign": 0.04}),
+    "accel_misalignment": ("rocket", {"accel_roll_misalign": -0.03}),
+}
+NOT_IDENTIFIABLE = ("gyro_scale", "accel_scale")   # a scale factor hides in the coefficients
+
+
+def test_every_catalog_effect_is_covered():
+    assert set(HIDDEN) | set(NOT_IDENTIFIABLE) == set(catalog.names())
+
+
+def _data(effect, values, config, seed=21, duration=0.5):
+    vehicle, flight, truth, x0 = CONFIGS[config]
+    return simulated((effect,), values, vehicle=vehicle, flight=flight, truth=truth, x0=x0,
+                     duration=duration, noise=NOISE, seed=seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", HIDDEN)
+def test_a_hidden_effect_is_found_and_adding_it_reaches_the_noise_floor(effect):
+    config, values = HIDDEN[effect]
+    data, _, true = _data(effect, values, config)
+    d = diagnose(Model(()), data)
+    first = d.candidates[0]
+    assert first.significant
+    assert effect == first.effect or effect in first.equivalent_to, \
+        (effect, [(c.effect, round(c.delta_bic), c.equivalent_to) for c in d.candidates[:4]])
+    assert not d.adequate
+    hidden = next(c for c in d.candidates if c.effect == effect)
+    assert hidden.significant
+    rms = np.array(list(hidden.rms_after.values()))
+    assert np.all(rms < 1.1 * SIGMA), rms / SIGMA
+    r = hidden.result
+    for k in ("Cza", "Cma", "Cmq", *values):
+        assert abs(r.value(k) - true[k]) < 3.5 * r.sigma(k), (k, r.value(k), true[k], r.sigma(k))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", NOT_IDENTIFIABLE)
+def test_a_scale_factor_error_hides_in_the_coefficients_and_is_not_claimed(effect):
+    values = {effect: 0.04}
+    data, _, true = _data(effect, values, "rocket", duration=0.4)
+    d = diagnose(Model(()), data)
+    cand = next(c for c in d.candidates if c.effect == effect)
+    # the base model absorbs it: no candidate is claimed, the scale factor is flagged
+    assert not any(c.significant for c in d.candidates)
+    assert effect in cand.unidentified
+    assert all(ch.rms < 1.1 * s for ch, s in zip(d.analysis.channels.values(), SIGMA))
+
+
+@pytest.mark.slow
+def test_relative_roll_of_gyros_and_accelerometers_is_reported_as_equivalent():
+    data, _, _ = _data("gyro_misalignment", {"gyro_roll_misalign": 0.04}, "rocket", duration=0.4)
+    d = diagnose(Model(()), data)
+    first = d.candidates[0]
+    pair = {"gyro_misalignment", "accel_misalignment"}
+    assert {first.effect, *first.equivalent_to} >= pair
+    assert "cannot tell them apart" in d.summary
+
+
+@pytest.mark.slow
+def test_bias_and_trim_are_equivalent_at_constant_spin_and_dynamic_pressure():
+    from estimator.vehicle import FlightHistory
+    vehicle, _, truth, x0 = CONFIGS["rocket"]
+    data, _, _ = simulated(("gyro_bias",), {"gyro_bias_q": 0.02, "gyro_bias_r": -0.015},
+                           flight=FlightHistory.constant(600.0, 160e3, 60.0), duration=0.4,
+                           noise=NOISE, seed=3, truth=truth, x0=x0)
+    d = diagnose(Model(()), data)
+    first = d.candidates[0]
+    assert {first.effect, *first.equivalent_to} >= {"gyro_bias", "trim"}
+    assert "cannot tell them apart" in d.summary
+
+
+@pytest.mark.slow
+def test_the_words_say_what_the_evidence_is():
+    data, _, _ = _data("gyro_dynamics", {"gyro_wn": 130.0, "gyro_zeta": 0.6}, "rocket", duration=0.4)
+    d = diagnose(Model(()), data)
+    assert "the gyros (q, r) lag the model by" in d.summary and "fast mode" in d.summary
+    assert "gyro_dynamics explains it" in d.summary
+    assert re.search(r"gyro_wn = 1[23]\d\.?\d* ± ", d.summary), d.summary
+    lag = d.analysis.gain("fast", "q").phase_deg
+    assert -90 < lag < -20         # a 130 rad/s gyro near a ~100 rad/s mode lags by tens of degrees
+    data, _, _ = _data("accel_bias", {"accel_bias_y": 0.6, "accel_bias_z": -0.4}, "rocket", duration=0.4)
+    d = diagnose(Model(()), data)
+    assert re.search(r"ay has a constant offset of 0\.[56]\d* m/s\^2 \(\d+ sigma\)", d.summary), d.summary
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(8))
+def test_a_complete_model_on_noisy_data_is_adequate(seed):
+    effects = ("trim", "gyro_dynamics")
+    values = {"Cm0": 0.003, "Cn0": -0.002, "gyro_wn": 150.0, "gyro_zeta": 0.6}
+    config = ("rocket", "slow rocket")[seed % 2]
+    vehicle, flight, truth, x0 = CONFIGS[config]
+    data, _, _ = simulated(effects, values, vehicle=vehicle, flight=flight, truth=truth, x0=x0,
+                           duration=0.3, noise=NOISE, seed=100 + seed)
+    d = diagnose(Model(effects), data)
+    assert d.adequate, [(c.effect, round(c.delta_bic, 1)) for c in d.candidates[:3]]
+    assert "the model is adequate" in d.summary
+
+
+@pytest.mark.slow
+def test_auto_finds_two_hidden_effects_one_after_the_other():
+    vehicle, flight, truth, x0 = CONFIGS["rocket"]
+    values = {"gyro_wn": 140.0, "gyro_zeta": 0.65, "accel_bias_y": 0.4, "accel_bias_z": -0.3}
+    data, _, true = simulated(("gyro_dynamics", "accel_bias"), values, vehicle=vehicle, flight=flight,
+                              truth=truth, x0=x0, duration=0.4, noise=NOISE, seed=9)
+    steps = auto(Model(()), data)
+    assert [s.added for s in steps] == [None, "gyro_dynamics", "accel_bias"]
+    rms = np.array([list(s.rms.values()) for s in steps])
+    assert np.all(rms[-1] < 1.1 * SIGMA)
+    assert rms[0].sum() / SIGMA.sum() > rms[1].sum() / SIGMA.sum() > rms[2].sum() / SIGMA.sum()
+    final = steps[-1].diagnosis
+    assert final.adequate
+    for k, v in {**values, **truth}.items():
+        assert abs(final.result.value(k) - v) < 3.5 * final.result.sigma(k), k
+
+
+@pytest.mark.slow
+def test_cli_diagnose_json_and_auto(tmp_path):
+    scenario = {
+        "name": "hidden", "vehicle": ROCKET.as_dict(),
+        "flight": {"t": [0.0, 0.6], "V": [600.0, 540.0], "qbar": [160000.0, 130000.0], "p": [60.0, 52.0]},
+        "sample_rate_hz": 1000.0, "duration_s": 0.3,
+        "initial_state": {"v0": 2.0, "w0": 6.0, "q0": 3.0, "r0": -1.0},
+        "truth": {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0},
+        "effects": {"gyro_dynamics": {"gyro_wn": 140.0, "gyro_zeta": 0.65},
+                    "accel_bias": {"accel_bias_y": 0.4, "accel_bias_z": -0.3}},
+        "noise_sigma": NOISE,
+    }
+    (tmp_path / "s.json").write_text(json.dumps(scenario))
+    run = lambda *a: subprocess.run([sys.executable, "-m", "service.cli", *map(str, a)],
+                                    capture_output=True, text=True)
+    assert run("simulate", tmp_path / "s.json", "-o", tmp_path / "s.mcap").returncode == 0
+    p = run("diagnose", tmp_path / "s.mcap", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["adequate"] is False and isinstance(doc["summary"], str)
+    assert {"rms", "noise_floor", "fit_percent"} <= doc["channels"]["q"].keys()
+    best = doc["candidates"][0]
+    assert {"effect", "significant", "delta_bic", "parameters", "rms_after", "equivalent_to"} <= best.keys()
+    assert best["effect"] == "gyro_dynamics" and best["significant"]
+    doc = json.loads(run("diagnose", tmp_path / "s.mcap", "--effects", "gyro_dynamics", "--json").stdout)
+    first = doc["candidates"][0]
+    assert "accel_bias" in [first["effect"], *first["equivalent_to"]]
+    text = run("diagnose", tmp_path / "s.mcap", "--effects", "gyro_dynamics").stdout
+    assert "candidate" in text and "accel_bias" in text.splitlines()[-1]
+    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert [s["added"] for s in doc["steps"]] == [None, "gyro_dynamics", "accel_bias"]
+    assert all({"effects", "rms", "added"} <= s.keys() for s in doc["steps"])
+    assert doc["adequate"] is True
+    assert run("diagnose", tmp_path / "s.mcap", "--auto", "--max-steps", "0").returncode == 1
