@@ -9,6 +9,7 @@ squared residuals instead, and the covariance then takes the sandwich form.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Mapping
 
 import numpy as np
@@ -35,16 +36,15 @@ def parameters_for(model: Model, previous: ParameterSet | None = None) -> Parame
     out = model.default_parameters()
     if previous is None:
         return out
+    entries = list(out.entries)
+    index = {e.name: i for i, e in enumerate(entries)}
     for e in previous.entries:
-        if e.name not in out:
-            continue
-        if e.tie is None and out[e.name].tie is not None:
-            out = out.untied(e.name)
-        if e.tie is None:
-            lo, hi = out[e.name].declaration.bounds
-            out = out.with_value(e.name, min(max(e.value, lo), hi))
-            out = out.freed(e.name) if e.free else out.fixed(e.name)
-    return out.resolved()
+        if e.name in index and e.tie is None:
+            mine = entries[index[e.name]]
+            lo, hi = mine.declaration.bounds
+            entries[index[e.name]] = replace(mine, value=min(max(e.value, lo), hi), free=e.free,
+                                             tie=None, sigma=None)
+    return ParameterSet(tuple(entries)).resolved()
 
 
 def ideal_sensor_model(model: Model) -> Model:
@@ -70,8 +70,8 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
     keep : iterable of str
         Parameters whose given values must not be replaced by data guesses.
     guess : bool
-        Start from data-based guesses (and, for a model with instrument
-        dynamics or delays, from the ideal-sensor solution).
+        Start from data-based guesses (and, when instrument dynamics or
+        delays are to be estimated, from the ideal-sensor solution).
     max_passes : int
         Maximum noise-variance passes.
     max_evaluations : int
@@ -91,7 +91,8 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
     if guess:
         params = starting_values(model, data, params, keep)
         ideal = ideal_sensor_model(model)
-        if ideal.effects != model.effects:
+        lag_free = set(params.free_names) - {p.name for p in ideal.declarations}
+        if ideal.effects != model.effects and lag_free:
             first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
                            max_evaluations, [], tol=1e-6)
             start = {k: v for k, v in first.parameters.values().items()
@@ -102,10 +103,21 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
 
 
 def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw) -> FitResult:
-    """Fit again from a previous solution (warm start, no data guesses)."""
+    """Fit again from a previous solution (warm start, no data guesses).
+
+    For a span that starts inside the previous one (a sliding window), the
+    initial state comes from the previous fit's state history at the new
+    start; otherwise from the new data's first samples.
+    """
     model = model or result.model
     t0 = time.perf_counter()
     params = parameters_for(model, result.parameters)
+    state = result.state_at(float(data.t[0]))
+    if state is None:
+        from .start import initial_state
+        state = initial_state(data, params)
+    params = params.with_values({k: v for k, v in state.items()
+                                 if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
                  kw.get("max_evaluations", 200), [], sigma=sigma)
@@ -113,7 +125,6 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
 
 
 def _timed(result: FitResult, seconds: float) -> FitResult:
-    from dataclasses import replace
     return replace(result, fit_seconds=seconds)
 
 
@@ -169,14 +180,15 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
         return outputs[key]
 
+    eager = model.linear and data.n * P <= 20000   # small problems: evaluate f and J together
     iterations = evaluations = passes = 0
     res = None
     settled = weights is not None
     for passes in range(1, max_passes + 1):
         inv = 1.0 / sig
 
-        def fun(v):
-            return ((evaluate(v, jacobian=False).y - data.y) * inv).ravel()
+        def fun(v):   # trust-region steps are mostly accepted: the Jacobian comes along
+            return ((evaluate(v, jacobian=eager).y - data.y) * inv).ravel()
 
         def jac(v):
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
@@ -213,6 +225,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))
     cov = Ainv @ B @ Ainv
+    cov_coloured = Ainv @ coloured_information(Jw * inv[None, :, None], e) @ Ainv
     sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
     fitted = params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
     at_bounds = [n for n, v, a, b in zip(names, x, lo, hi) if np.isclose(v, a) or np.isclose(v, b)]
@@ -220,11 +233,56 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         warnings.append("at a bound: " + ", ".join(at_bounds))
     converged = bool(res.status > 0 and np.all(np.isfinite(x)))
     return FitResult(
-        model=model, parameters=fitted, covariance=cov, t=data.t, y=data.y,
+        model=model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
+        t=data.t, y=data.y,
         prediction=pred.y, channels=channel_stats(data.y, e, np.where(np.isfinite(sig), sig, np.nan)),
         converged=converged, iterations=iterations, evaluations=evaluations,
         cost=float(res.cost), message=str(res.message), passes=passes,
-        weighting="explicit" if weights is not None else "ml", warnings=tuple(warnings))
+        weighting="explicit" if weights is not None else "ml", warnings=tuple(warnings),
+        states=None if pred.states is None else pred.states[:, :4].copy())
+
+
+def coloured_information(Jw2: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """The middle of the sandwich covariance with the residuals' autocorrelation.
+
+    Notes
+    -----
+    Morelli and Klein (1997), for output-error estimates with coloured
+    residuals: with ``j_c(i)`` the weighted sensitivity of channel ``c`` at
+    sample ``i`` (``W_c dy_c/dtheta``) and ``R_c(k)`` the residual
+    autocorrelation at lag ``k``::
+
+        B = sum_c sum_i sum_j j_c(i) R_c(i - j) j_c(j)^T
+
+    summed over the lags where the autocorrelation is significant (until it
+    first falls inside ``2/sqrt(N)`` of zero, at most ``N/10``).  For white
+    residuals ``B`` is the information matrix and the covariance is the
+    Cramer-Rao bound.
+
+    Parameters
+    ----------
+    Jw2 : ndarray (N, C, P)
+        Sensitivities times the channel weights ``1/sigma_c^2``.
+    e : ndarray (N, C)
+        Residuals.
+    """
+    N, C, P = Jw2.shape
+    B = np.zeros((P, P))
+    bound = 2.0 / np.sqrt(N)
+    for c in range(C):
+        ec = e[:, c] - e[:, c].mean()
+        r0 = ec @ ec / N
+        if r0 == 0:
+            continue
+        j = Jw2[:, c, :]
+        B += r0 * (j.T @ j)
+        for k in range(1, max(1, N // 10)):
+            rk = (ec[:-k] @ ec[k:]) / N
+            if abs(rk) < bound * r0:
+                break
+            cross = j[:-k].T @ j[k:]
+            B += rk * (cross + cross.T)
+    return B
 
 
 def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str]]:

@@ -262,12 +262,16 @@ def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):
     Returns
     -------
     Z0 : ndarray, shape (D, nz)
+    G : ndarray, shape (nz, 4)
+        ``dZ0/dx0`` of direction 0 (``Z0`` is affine in the state).
     """
     D = x0.shape[0]
     dtype = np.result_type(x0, A, H)
     Z0 = np.zeros((D, layout.nz), dtype=dtype)
     Z0[:, :_N_X] = x0
     Z0[:, -1] = 1.0
+    G = np.zeros((layout.nz, _N_X))
+    G[:_N_X] = np.eye(_N_X)
     xdot0 = np.einsum("dij,dj->di", A, x0) + b
     AA = A @ A
     eye = np.eye(_N_X)
@@ -278,12 +282,16 @@ def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):
         L = 2.0 * zeta * wn
         W = wn * wn
         K = AA + L[:, None, None] * A + W[:, None, None] * eye
-        for c in GROUPS[g]:
-            # P K = W H_c  <=>  K^T P^T = W H_c^T
-            P = np.linalg.solve(np.swapaxes(K, -1, -2), (W[:, None] * H[:, c, :])[..., None])[..., 0]
-            cc = h[:, c] - (np.einsum("di,di->d", P, np.einsum("dij,dj->di", A, b))
-                            + L * np.einsum("di,di->d", P, b)) / W
+        chans = list(GROUPS[g])
+        # P K = W H_c  <=>  K^T P^T = W H_c^T, both channels of the group at once
+        Pg = np.linalg.solve(np.swapaxes(K, -1, -2), W[:, None, None] * np.swapaxes(H[:, chans, :], 1, 2))
+        Ab = np.einsum("dij,dj->di", A, b)
+        for n, c in enumerate(chans):
+            P = Pg[:, :, n]
+            cc = h[:, c] - (np.einsum("di,di->d", P, Ab) + L * np.einsum("di,di->d", P, b)) / W
             i = layout.slots[c]
             Z0[:, i] = np.einsum("di,di->d", P, x0) + cc
             Z0[:, i + 1] = np.einsum("di,di->d", P, xdot0) / wn
-    return Z0
+            G[i] = P[0].real
+            G[i + 1] = (P[0] @ A[0]).real / wn[0].real
+    return Z0, G

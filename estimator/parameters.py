@@ -202,10 +202,23 @@ class ParameterSet(Mapping[str, Entry]):
         return self._replace_entry(name, value=value).resolved()
 
     def with_values(self, values: Mapping[str, float]) -> "ParameterSet":
-        out = self
+        """Set several values at once (each checked as in :meth:`with_value`)."""
+        entries = list(self.entries)
         for k, v in values.items():
-            out = out.with_value(k, v)
-        return out
+            if k not in self._index:
+                return self.with_value(k, v)          # raises with the list of names
+            e = entries[self._index[k]]
+            v = float(v)
+            if not math.isfinite(v):
+                raise ParameterError(f"{k} = {v} is not a finite number")
+            if e.tie is not None:
+                raise ParameterError(f"{k} is tied ({k} = {e.tie}); free it to give it its own value")
+            lo, hi = e.declaration.bounds
+            if not lo <= v <= hi:
+                raise ParameterError(f"{k} = {v:g} is outside its bounds [{lo:g}, {hi:g}] "
+                                     f"({e.declaration.unit})")
+            entries[self._index[k]] = replace(e, value=v)
+        return ParameterSet(tuple(entries)).resolved()
 
     def fixed(self, name: str, value: float | None = None) -> "ParameterSet":
         """Fix a parameter at ``value`` (or its current value); a tie is released."""

@@ -245,7 +245,11 @@ def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
     eye = np.eye(nz)
     E = system.dM_times(np.tile(eye, (knots.size, 1)), np.repeat(knots, nz))   # (knots*nz, nz, Q)
     E = E.reshape(knots.size, nz, nz, Q).transpose(0, 3, 2, 1) * h[knots, None, None, None]
-    _, L = propagate.frechet_batch(F[knots], E, s[knots])                      # (knots, Q, nz, nz)
+    if knots.size > 1 and np.max(np.abs(F[knots] - F[knots[0]])) <= 1e-12 * np.max(np.abs(F[knots[0]])):
+        _, L1 = propagate.frechet_batch(F[knots[:1]], E[:1], s[knots[:1]])    # constant: once
+        L = np.broadcast_to(L1, (knots.size,) + L1.shape[1:])
+    else:
+        _, L = propagate.frechet_batch(F[knots], E, s[knots])                  # (knots, Q, nz, nz)
     # hat-function interpolation: each knot's matrix applied to the samples around it
     zk = z[:-1]
     out = np.zeros((K, Q * nz))
@@ -289,18 +293,20 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     Q = len(cols)
     vals = directional_values(pset, theta, cols)
     eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
-    sample = affine_maps(model, vals, ctx_s, None if x_ref is None else x_ref[None], eps)
+    constant = x_ref is None and all(np.ptp(a) == 0 for a in (data.V, data.qbar, data.p))
+    if constant:   # the same system at every sample: build it once
+        ctx1 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None],
+                       data.p[:1, None, None])
+        sample = tuple(np.broadcast_to(m, m.shape[:1] + (data.n,) + m.shape[2:])
+                       for m in affine_maps(model, vals, ctx1))
+    else:
+        sample = affine_maps(model, vals, ctx_s, None if x_ref is None else x_ref[None], eps)
     mid = tuple(0.5 * (m[:, :-1] + m[:, 1:]) for m in sample)   # interval mean, 2nd order
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
-    # first sample, every free parameter as a direction (the state enters here)
-    cols0 = np.arange(P) if jacobian else np.array([], dtype=int)
-    vals0 = directional_values(pset, theta, cols0)
-    ctx0 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None],
-                   data.p[:1, None, None])
-    maps0 = [m[:, 0] for m in affine_maps(model, vals0, ctx0,
-                                          None if x_ref is None else x_ref[None, :1], eps)]
-    Z0 = initial_state(model, layout, vals0, x0_of(vals0, 1 + len(cols0)), *maps0)
+    # first sample: instruments in steady state; Z0 is affine in the state
+    maps0 = [m[:, 0] for m in sample]
+    Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *maps0)
 
     M = system.M
     F = M * h[:, None, None]
@@ -311,7 +317,11 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
 
     S = None
     if jacobian:
-        S0 = (Z0[1:].imag / H_STEP).T                         # (nz, P)
+        S0 = np.zeros((layout.nz, P))
+        S0[:, other] = (Z0[1:].imag / H_STEP).T
+        for j, n in enumerate(STATE_NAMES):
+            if n in names:
+                S0[:, names.index(n)] = G[:, j]
 
         gq = sensitivity_forcing(system, F, h, z, other, s)
         g = np.zeros(gq.shape[:2] + (P,))

@@ -43,6 +43,8 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
         Halvings per matrix (see :func:`substeps`).
     """
     K, n, _ = F.shape
+    if K > 1 and np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
+        return np.broadcast_to(expm_batch(F[:1], s[:1]), F.shape).copy()   # constant conditions
     scale = np.ldexp(1.0, -s)[:, None, None]
     f = F * scale
     out = np.broadcast_to(np.eye(n), F.shape).copy()

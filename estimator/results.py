@@ -49,7 +49,10 @@ class FitResult:
     parameters : ParameterSet
         Fitted values, with Cramer-Rao standard deviations on the free ones.
     covariance : ndarray (P, P)
-        Of the free parameters, in ``free_names`` order.
+        Of the free parameters, in ``free_names`` order (Cramer-Rao, white noise).
+    covariance_coloured : ndarray (P, P)
+        The same corrected for the residuals' autocorrelation (Morelli and
+        Klein); equal to ``covariance`` when the residuals are white.
     t, y, prediction : ndarray
         Sample times, measurements and model outputs, shapes (N,), (N, 4), (N, 4).
     channels : dict
@@ -63,6 +66,8 @@ class FitResult:
         Final ``0.5 sum (e/sigma)^2``.
     message : str
         The optimiser's reason for stopping.
+    states : ndarray (N, 4)
+        The fitted model's vehicle state history ``v, w, q, r``.
     passes : int
         Noise-variance passes (maximum likelihood) or 1 (explicit weights).
     weighting : str
@@ -72,6 +77,7 @@ class FitResult:
     model: Model
     parameters: ParameterSet
     covariance: np.ndarray
+    covariance_coloured: np.ndarray
     t: np.ndarray
     y: np.ndarray
     prediction: np.ndarray
@@ -85,6 +91,7 @@ class FitResult:
     weighting: str
     fit_seconds: float = 0.0
     warnings: tuple[str, ...] = field(default=())
+    states: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def free_names(self) -> tuple[str, ...]:
@@ -105,11 +112,25 @@ class FitResult:
     def samples(self) -> int:
         return int(self.t.size)
 
+    def state_at(self, t: float) -> dict[str, float] | None:
+        """The fitted state ``v0, w0, q0, r0`` at time ``t`` inside the span."""
+        if self.states is None or not self.t[0] <= t <= self.t[-1]:
+            return None
+        return {n: float(np.interp(t, self.t, self.states[:, i]))
+                for i, n in enumerate(("v0", "w0", "q0", "r0"))}
+
     def value(self, name: str) -> float:
         return self.parameters[name].value
 
     def sigma(self, name: str) -> float | None:
         return self.parameters[name].sigma
+
+    def sigma_coloured(self, name: str) -> float | None:
+        """Standard deviation corrected for coloured residuals (Morelli and Klein)."""
+        if name not in self.free_names:
+            return None
+        i = self.free_names.index(name)
+        return float(np.sqrt(max(self.covariance_coloured[i, i], 0.0)))
 
     def to_dict(self) -> dict:
         """The ``spinfit fit --json`` object."""
@@ -119,6 +140,7 @@ class FitResult:
                 "value": e.value,
                 "sigma": e.sigma,
                 "free": e.name in self.free_names,
+                "sigma_coloured": self.sigma_coloured(e.name),
                 "unit": e.declaration.unit,
             }
             if e.tie is not None:
@@ -151,11 +173,12 @@ class FitResult:
                  f"{'converged' if self.converged else 'NOT converged'} after {self.iterations} "
                  f"iterations ({self.passes} {'noise pass' if self.passes == 1 else 'noise passes'}, "
                  f"{self.weighting} weights, {self.fit_seconds * 1e3:.1f} ms): {self.message}",
-                 "", f"{'parameter':<20}{'value':>14}{'sigma':>12}{'sigma %':>9}  unit"]
+                 "", f"{'parameter':<20}{'value':>14}{'sigma':>12}{'sigma %':>9}{'coloured':>11}  unit"]
         for e in self.parameters.entries:
             if e.name in self.free_names:
                 rel = abs(e.sigma / e.value) * 100 if e.sigma is not None and e.value else float("nan")
-                lines.append(f"{e.name:<20}{e.value:>14.6g}{e.sigma:>12.3g}{rel:>8.2f}%  {e.declaration.unit}")
+                lines.append(f"{e.name:<20}{e.value:>14.6g}{e.sigma:>12.3g}{rel:>8.2f}%"
+                             f"{self.sigma_coloured(e.name):>11.3g}  {e.declaration.unit}")
         fixed = [e for e in self.parameters.entries if e.name not in self.free_names]
         if fixed:
             lines.append("fixed or tied: " + ", ".join(
