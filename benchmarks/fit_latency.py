@@ -21,14 +21,14 @@ from _common import long_flight, machine, stats, table1_data, timed  # noqa: E40
 
 from estimator.fit import fit, refit  # noqa: E402
 from service.options import setup  # noqa: E402
-from service.table1 import _fit_case  # noqa: E402
+from service.table1 import fit_case  # noqa: E402
 
 
 def table1(n=60):
     cold, warm, prev = [], [], None
     for seed in range(n):
         sc, data = table1_data(seed)
-        r, dt = timed(_fit_case, sc, data, "instrument")
+        r, dt = timed(fit_case, sc, data, "instrument")
         cold.append(dt)
         if prev is not None:
             w, dt = timed(refit, prev, data, weights=sc.fit["weights"])

@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from _common import machine, table1_data, timed  # noqa: E402
-from service.table1 import _fit_case  # noqa: E402
+from service.table1 import fit_case  # noqa: E402
 
 FREE = ("v0", "w0", "q0", "r0", "Cm0", "Cn0", "Cma", "Cza")
 
@@ -65,8 +65,8 @@ def naive_fit(sc, data):
 if __name__ == "__main__":
     print(f"machine: {machine()}")
     sc, data = table1_data(seed=0)
-    ours, t_ours = timed(_fit_case, sc, data, "instrument")
-    reps = [timed(_fit_case, sc, data, "instrument")[1] for _ in range(20)]
+    ours, t_ours = timed(fit_case, sc, data, "instrument")
+    reps = [timed(fit_case, sc, data, "instrument")[1] for _ in range(20)]
     t_ours = float(np.median(reps))
     naive, t_naive = timed(naive_fit, sc, data)
     print(f"spinfit (exact propagation, analytic sensitivities): {t_ours * 1e3:9.1f} ms "

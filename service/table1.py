@@ -110,7 +110,11 @@ class Table1:
         return "\n".join(lines)
 
 
-def _fit_case(sc: Scenario, data: FlightData, case: str) -> FitResult:
+_SCENARIO = object()
+
+
+def fit_case(sc: Scenario, data: FlightData, case: str, weights=_SCENARIO) -> FitResult:
+    """Fit one of the :data:`CASES` to ``data``, with the scenario's weights by default."""
     spec = sc.fit or {}
     effects = ["trim"] if case == "standard" else ["trim", "gyro_dynamics", "accel_dynamics"]
     model = Model(effects)
@@ -133,7 +137,8 @@ def _fit_case(sc: Scenario, data: FlightData, case: str) -> FitResult:
             keep.add(name)
         elif name not in free and params[name].free:
             params = params.fixed(name)
-    return fit(model, data, params, weights=spec.get("weights"), keep=keep)
+    w = spec.get("weights") if weights is _SCENARIO else weights
+    return fit(model, data, params, weights=w, keep=keep)
 
 
 def reproduce(seed: int = 0) -> Table1:
@@ -143,5 +148,5 @@ def reproduce(seed: int = 0) -> Table1:
     for variant, noisy in (("noise-free", False), ("noisy", True)):
         sim = sc.run(seed=seed, noisy=noisy)
         data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
-        fits[variant] = {case: _fit_case(sc, data, case) for case in CASES}
+        fits[variant] = {case: fit_case(sc, data, case) for case in CASES}
     return Table1(sc, fits)

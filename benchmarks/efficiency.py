@@ -1,0 +1,133 @@
+"""Benchmark 5: statistical efficiency by Monte Carlo over noise seeds.
+
+The noisy Table 1 scenario (instrument dynamics at their known values) is
+fitted for every seed, by maximum likelihood (the default) and with the
+scenario's unit weights.  Per coefficient: the bias in units of the
+empirical scatter, the RMS error over the Cramer-Rao bound (computed at the
+truth with the true noise), and the mean reported sigma over the empirical
+scatter.  A second run adds coloured noise (first-order autoregressive,
+coefficient 0.8) and compares the white-noise sigmas and the Morelli-Klein
+corrected sigmas with the scatter.
+
+Run: ``python benchmarks/efficiency.py [--seeds 200]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import numpy as np  # noqa: E402
+
+from _common import machine, table1_data  # noqa: E402
+from estimator.predict import predict  # noqa: E402
+from estimator.vehicle import FlightData  # noqa: E402
+from service.table1 import COEFFICIENTS, fit_case  # noqa: E402
+
+
+def crb(sc, fit_result, sigma):
+    """Cramer-Rao bound at the truth with the true noise."""
+    model = fit_result.model
+    ps = fit_result.parameters
+    truth = {**sc.truth, **sc.initial_state}
+    ps = ps.with_values({n: truth[n] for n in ps.free_names})
+    sc_, data = table1_data(0, noisy=False)
+    J = predict(model, ps, data).jac / sigma[None, :, None]
+    info = np.einsum("kcp,kcq->pq", J, J)
+    cov = np.linalg.inv(info)
+    return {n: float(np.sqrt(cov[i, i])) for i, n in enumerate(ps.free_names)}
+
+
+def coloured(sc, seed, phi=0.8):
+    _, clean = table1_data(seed, noisy=False)
+    rng = np.random.default_rng(10_000 + seed)
+    sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
+    w = rng.standard_normal(clean.y.shape) * sig * np.sqrt(1 - phi ** 2)
+    e = np.zeros_like(w)
+    e[0] = w[0] / np.sqrt(1 - phi ** 2)
+    for k in range(1, len(w)):
+        e[k] = phi * e[k - 1] + w[k]
+    return FlightData(clean.t, clean.y + e, clean.V, clean.qbar, clean.p, clean.vehicle)
+
+
+def run(seeds: int, weights: str):
+    est, sig, sigc = [], [], []
+    sc = None
+    for seed in range(seeds):
+        sc, data = table1_data(seed)
+        r = fit_case(sc, data, "instrument", weights=None if weights == "ml" else sc.fit["weights"])
+        est.append([r.value(k) for k in COEFFICIENTS])
+        sig.append([r.sigma(k) for k in COEFFICIENTS])
+    est, sig = np.array(est), np.array(sig)
+    true = np.array([sc.truth[k] for k in COEFFICIENTS])
+    noise = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
+    bound = crb(sc, r, noise)
+    scatter = est.std(axis=0, ddof=1)
+    print(f"\n{weights} weights, {seeds} seeds")
+    print(f"{'':6}{'bias/scatter':>14}{'RMS err/CRB':>13}{'sigma/scatter':>15}")
+    for i, k in enumerate(COEFFICIENTS):
+        bias = (est[:, i].mean() - true[i]) / scatter[i]
+        rms = np.sqrt(np.mean((est[:, i] - true[i]) ** 2)) / bound[k]
+        print(f"{k:6}{bias:14.3f}{rms:13.3f}{sig[:, i].mean() / scatter[i]:15.3f}")
+
+
+def rocket_coloured(seeds: int, phi=0.8, duration=1.0):
+    """A longer record (1000 samples): the correction has lags to estimate."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tests"))
+    from helpers import simulated
+    from estimator.fit import fit
+    from estimator.model import Model
+    noise = np.array([0.01, 0.01, 0.1, 0.1])
+    data0, sim, true = simulated(("gyro_dynamics",), {"gyro_wn": 150.0, "gyro_zeta": 0.6}, duration=duration)
+    model = Model(("gyro_dynamics",))
+    params = model.default_parameters().fixed("gyro_wn", 150.0).fixed("gyro_zeta", 0.6)
+    names = ("Cza", "Cma", "Cmq")
+    est, sig, sigc = [], [], []
+    for seed in range(seeds):
+        rng = np.random.default_rng(20_000 + seed)
+        w = rng.standard_normal(sim.y.shape) * noise * np.sqrt(1 - phi ** 2)
+        e = np.zeros_like(w)
+        e[0] = w[0] / np.sqrt(1 - phi ** 2)
+        for k in range(1, len(w)):
+            e[k] = phi * e[k - 1] + w[k]
+        r = fit(model, data0.with_y(sim.y_clean + e), params)
+        est.append([r.value(k) for k in names])
+        sig.append([r.sigma(k) for k in names])
+        sigc.append([r.sigma_coloured(k) for k in names])
+    est, sig, sigc = map(np.array, (est, sig, sigc))
+    scatter = est.std(axis=0, ddof=1)
+    print(f"\ncoloured noise (AR(1), {phi}), a {int(duration * 1000)}-sample rocket record, ML weights, {seeds} seeds")
+    print(f"{'':6}{'white sigma/scatter':>21}{'corrected sigma/scatter':>25}")
+    for i, k in enumerate(names):
+        print(f"{k:6}{sig[:, i].mean() / scatter[i]:21.3f}{sigc[:, i].mean() / scatter[i]:25.3f}")
+
+
+def run_coloured(seeds: int):
+    est, sig, sigc = [], [], []
+    sc = None
+    for seed in range(seeds):
+        sc, _ = table1_data(seed)
+        r = fit_case(sc, coloured(sc, seed), "instrument", weights=None)
+        est.append([r.value(k) for k in COEFFICIENTS])
+        sig.append([r.sigma(k) for k in COEFFICIENTS])
+        sigc.append([r.sigma_coloured(k) for k in COEFFICIENTS])
+    est, sig, sigc = map(np.array, (est, sig, sigc))
+    scatter = est.std(axis=0, ddof=1)
+    print(f"\ncoloured noise (AR(1), 0.8), ML weights, {seeds} seeds")
+    print(f"{'':6}{'white sigma/scatter':>21}{'corrected sigma/scatter':>25}")
+    for i, k in enumerate(COEFFICIENTS):
+        print(f"{k:6}{sig[:, i].mean() / scatter[i]:21.3f}{sigc[:, i].mean() / scatter[i]:25.3f}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=200)
+    a = ap.parse_args()
+    print(f"machine: {machine()}")
+    run(a.seeds, "ml")
+    run(a.seeds, "unit")
+    run_coloured(a.seeds)
+    rocket_coloured(max(50, a.seeds // 2))
