@@ -166,7 +166,15 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
 
     def evaluate(v, jacobian=True):
-        """Model at ``v``; the Jacobian only when asked (trial steps need none)."""
+        """Model at ``v``; the Jacobian only when asked (trial steps need none).
+
+        A trial step far from the solution may make the model overflow: its
+        residuals are then not finite and the optimiser shortens the step.
+        """
+        with np.errstate(over="ignore", invalid="ignore"):
+            return _evaluate(v, jacobian)
+
+    def _evaluate(v, jacobian):
         key = v.tobytes()
         if key in full:
             return full[key]
@@ -188,7 +196,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         inv = 1.0 / sig
 
         def fun(v):   # trust-region steps are mostly accepted: the Jacobian comes along
-            return ((evaluate(v, jacobian=eager).y - data.y) * inv).ravel()
+            with np.errstate(over="ignore", invalid="ignore"):
+                return ((evaluate(v, jacobian=eager).y - data.y) * inv).ravel()
 
         def jac(v):
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)

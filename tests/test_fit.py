@@ -137,3 +137,25 @@ def test_nothing_to_fit_is_a_clear_error():
         params = params.fixed(n)
     with pytest.raises(FitError, match="no free parameter"):
         fit(model, data, params)
+
+
+@pytest.mark.slow
+def test_coloured_noise_correction_matches_the_scatter():
+    # AR(1) noise: the white-noise Cramer-Rao sigmas are far too small, the corrected ones are not
+    data0, sim, true = simulated((), {}, duration=0.8)
+    noise, phi = np.array([0.01, 0.01, 0.1, 0.1]), 0.8
+    est, white, corrected = [], [], []
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        w = rng.standard_normal(sim.y.shape) * noise * np.sqrt(1 - phi ** 2)
+        e = np.zeros_like(w)
+        e[0] = w[0] / np.sqrt(1 - phi ** 2)
+        for k in range(1, len(w)):
+            e[k] = phi * e[k - 1] + w[k]
+        r = fit(Model(()), data0.with_y(sim.y_clean + e))
+        est.append(r.value("Cma"))
+        white.append(r.sigma("Cma"))
+        corrected.append(r.sigma_coloured("Cma"))
+    scatter = np.std(est, ddof=1)
+    assert np.mean(white) / scatter < 0.6
+    assert 0.7 < np.mean(corrected) / scatter < 1.4
