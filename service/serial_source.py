@@ -269,12 +269,13 @@ class SerialSource(FrameSource):
                     data = self._port.read(self._port.in_waiting or 1)
                 except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                     self._counts["disconnects"] += 1
+                    # say so before the port reads as closed, so no one sees the state without the reason
+                    self._event(f"lost {self.port_name} ({describe_error(exc)})"
+                                + ("; reopening" if self.reconnect else ""))
                     self._close_port()
                     self._flush_decoder()           # the byte stream is broken here
                     if not self.reconnect:
-                        self._event(f"lost {self.port_name} ({describe_error(exc)})")
                         break
-                    self._event(f"lost {self.port_name} ({describe_error(exc)}); reopening")
                     continue
                 now = time.monotonic()
                 if data:

@@ -1,0 +1,30 @@
+"""Dependencies shared by the routers: the running pipeline and the token check."""
+
+from __future__ import annotations
+
+import secrets
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from ..pipeline import Pipeline
+
+bearer = HTTPBearer(auto_error=False, description="the --token given to spinfit serve")
+
+
+def get_pipeline(request: Request) -> Pipeline:
+    pipeline = getattr(request.app.state, "pipeline", None)
+    if pipeline is None:
+        raise HTTPException(503, "the service is not running")
+    return pipeline
+
+
+def require_token(request: Request, credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+    """With ``--token T``: ``Authorization: Bearer T`` or 401."""
+    token = request.app.state.settings.token
+    if token is None:
+        return
+    if credentials is None or not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
+        raise HTTPException(401, "this endpoint changes the model: it needs the header "
+                                 "'Authorization: Bearer <the --token of spinfit serve>'",
+                            headers={"WWW-Authenticate": "Bearer"})

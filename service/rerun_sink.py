@@ -1,0 +1,329 @@
+"""The Rerun stream of a run: measurements against the model, coefficient histories, fit statistics.
+
+One explicit :class:`rerun.RecordingStream` per run.  Entity paths read like
+the physics; telemetry time (s) is the ``telemetry_time`` timeline:
+
+- ``channels/<q|r|ay|az>/measured``, ``.../model``, ``.../residual``: per
+  window, the samples not yet logged by the previous window, in one
+  ``send_columns`` batch each;
+- ``coefficients/<name>/value``, ``.../upper``, ``.../lower``: every free
+  parameter (initial states aside) and its one-sigma band, at the window's
+  middle;
+- ``flight/V``, ``flight/qbar``, ``flight/p``: the window means;
+- ``fit/rms/<channel>``, ``fit/fit_percent/<channel>``, ``fit/seconds``,
+  ``fit/iterations``, ``fit/converged``, ``fit/skipped``: the window fit statistics;
+- ``log``: model changes and warnings (``TextLog``).
+
+The default blueprint puts each channel's measurement and model side by side,
+with the residuals, coefficients, statistics and log next to them.
+
+Targets: ``off``, ``save:PATH.rrd``, ``connect[:URL]`` (a viewer the user
+started), ``spawn`` (starts a viewer; without a display it is not tried, and
+when it fails the sink warns and turns itself off).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import threading
+import uuid
+from collections import deque
+from urllib.parse import urlsplit
+from typing import Callable, Iterable
+
+import numpy as np
+
+from estimator.errors import SpinfitError
+from estimator.rigid_body import STATE_NAMES
+from estimator.vehicle import CHANNELS
+
+TIMELINE = "telemetry_time"
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+COLORS = {"measured": (150, 150, 150), "model": (255, 140, 0), "residual": (220, 40, 40),
+          "value": (40, 120, 255), "band": (150, 190, 255)}
+
+
+class RerunTargetError(SpinfitError, ValueError):
+    """A ``--rerun`` value that is not one of the forms understood."""
+
+
+def parse_target(text: str) -> tuple[str, str | None]:
+    """``"save:out.rrd"`` -> ``("save", "out.rrd")``; also ``off``, ``spawn``, ``connect[:URL]``."""
+    kind, sep, arg = (text or "off").partition(":")
+    kind = kind.strip().lower()
+    if kind in ("off", "spawn") and not sep:
+        return kind, None
+    if kind == "save" and arg:
+        return kind, arg
+    if kind == "connect":
+        return kind, arg or None
+    raise RerunTargetError(f"--rerun {text!r}: expected off, spawn, save:PATH.rrd or connect[:URL]")
+
+
+def has_display() -> bool:
+    """Whether a viewer window could open here."""
+    if sys.platform != "linux":
+        return True
+    return any(os.environ.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
+
+
+def blueprint(coefficients: Iterable[str] = ()):
+    """The default layout: measurements against the model first."""
+    import rerun.blueprint as rrb
+
+    channel_views = [
+        rrb.TimeSeriesView(name=f"{c}: measured and model", origin=f"channels/{c}",
+                           contents=[f"+ channels/{c}/measured", f"+ channels/{c}/model"])
+        for c in CHANNELS]
+    coef_views = [rrb.TimeSeriesView(name=n, origin=f"coefficients/{n}") for n in coefficients]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(*channel_views, name="measurements and model"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="residuals", origin="channels",
+                                   contents=[f"+ channels/{c}/residual" for c in CHANNELS]),
+                rrb.Tabs(*coef_views, rrb.TimeSeriesView(name="all coefficients", origin="coefficients"),
+                         name="coefficients"),
+                rrb.Tabs(rrb.TimeSeriesView(name="residual rms", origin="fit/rms"),
+                         rrb.TimeSeriesView(name="fit %", origin="fit/fit_percent"),
+                         rrb.TimeSeriesView(name="flight conditions", origin="flight"),
+                         rrb.TimeSeriesView(name="fit time, iterations", origin="fit",
+                                            contents=["+ fit/seconds", "+ fit/iterations",
+                                                      "+ fit/converged", "+ fit/skipped"]),
+                         name="fit statistics"),
+                rrb.TextLogView(name="model changes and warnings", origin="log"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunSink:
+    """Logs window results to one Rerun recording stream, from a thread of its own.
+
+    Callers (the worker thread, the API's threads) only queue what is to be
+    logged; a slow or vanished viewer never holds up a fit.  When more than
+    ``max_queued`` items wait, the oldest are dropped and counted.
+
+    Parameters
+    ----------
+    target : str
+        ``off``, ``spawn``, ``save:PATH.rrd`` or ``connect[:URL]``.
+    coefficients : iterable of str
+        Coefficients that get a view of their own in the blueprint.
+    application_id : str
+    on_event : callable(level, message), optional
+        Told when the sink falls back to off.
+    """
+
+    def __init__(self, target: str = "off", *, coefficients: Iterable[str] = (),
+                 application_id: str = "spinfit", recording_id: str | None = None,
+                 on_event: Callable[[str, str], None] | None = None, max_queued: int = 256):
+        self.kind, self.arg = parse_target(target)
+        self.on_event = on_event
+        self.rec = None
+        self.error: str | None = None
+        self.windows = 0
+        self.dropped = 0
+        self._queue: deque = deque()
+        self._max_queued = max_queued
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._logged_until = -np.inf
+        self._styled: set[str] = set()
+        if self.kind == "off":
+            return
+        import rerun as rr
+
+        self._rr = rr
+        bp = blueprint(coefficients)
+        rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
+        if self.kind == "save":
+            try:
+                rec.save(self.arg, default_blueprint=bp)
+            except RuntimeError as exc:                    # rerun reports an unwritable path this way
+                raise RerunTargetError(f"--rerun save:{self.arg}: {exc}") from None
+        elif self.kind == "connect":
+            url = self.arg or DEFAULT_URL
+            if not viewer_listening(url):
+                self._fall_back(f"--rerun connect: no Rerun viewer is listening at {url} (start one with "
+                                "`rerun`, or use --rerun save:PATH.rrd); Rerun is off")
+                return
+            rec.connect_grpc(url, default_blueprint=bp)
+        else:
+            if not has_display():
+                self._fall_back("--rerun spawn: no display here (DISPLAY/WAYLAND_DISPLAY unset), so no viewer "
+                                "can open; Rerun is off (use --rerun save:PATH.rrd and open the file elsewhere)")
+                return
+            try:
+                rec.spawn(default_blueprint=bp)
+                rec.flush(timeout_sec=5.0)
+            except Exception as exc:
+                self._fall_back(f"--rerun spawn failed ({exc}); Rerun is off")
+                _disconnect_later(rec)
+                return
+        self.rec = rec
+        self._static_styles()
+        self._thread = threading.Thread(target=self._run, name="rerun sink", daemon=True)
+        self._thread.start()
+
+    @property
+    def active(self) -> bool:
+        return self.rec is not None
+
+    @property
+    def path(self) -> str | None:
+        return self.arg if self.kind == "save" else None
+
+    def _fall_back(self, message: str) -> None:
+        self.error = message
+        rec, self.rec = self.rec, None
+        if rec is not None:
+            _disconnect_later(rec)
+        if self.on_event is not None:
+            self.on_event("warning", message)
+
+    def _put(self, what: Callable[[], None]) -> None:
+        with self._cond:
+            if self.rec is None or self._thread is None:
+                return
+            if len(self._queue) >= self._max_queued:
+                self._queue.popleft()
+                self.dropped += 1
+            self._queue.append(what)
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue:
+                    self._cond.wait()
+                what = self._queue.popleft()
+            if what is None:
+                return
+            if self.rec is None:
+                continue
+            try:
+                what()
+            except Exception as exc:   # a viewer gone or a sink broken: the service goes on without it
+                self._fall_back(f"Rerun stream failed ({type(exc).__name__}: {exc}); Rerun is off")
+
+    # -- styling ----------------------------------------------------------------
+    def _static_styles(self) -> None:
+        rr = self._rr
+        rec = self.rec
+        for c in CHANNELS:
+            for kind in ("measured", "model", "residual"):
+                rec.log(f"channels/{c}/{kind}", rr.SeriesLines(colors=[COLORS[kind]], names=f"{c} {kind}",
+                                                                widths=[1.0 if kind == "measured" else 1.5]),
+                        static=True)
+        rec.log("log", rr.TextLog("Rerun stream of a spinfit run", level=rr.TextLogLevel.INFO))
+
+    def _style_coefficient(self, name: str) -> None:
+        if name in self._styled:
+            return
+        rr = self._rr
+        self._styled.add(name)
+        self.rec.log(f"coefficients/{name}/value", rr.SeriesLines(colors=[COLORS["value"]], names=name, widths=[2.0]),
+                     static=True)
+        for side in ("upper", "lower"):
+            self.rec.log(f"coefficients/{name}/{side}",
+                         rr.SeriesLines(colors=[COLORS["band"]], names=f"{name} {'+' if side == 'upper' else '-'}1 sigma",
+                                        widths=[0.75]), static=True)
+
+    # -- logging ------------------------------------------------------------------
+    def log_text(self, level: str, message: str) -> None:
+        """A line in the ``log`` entity (model changes, warnings)."""
+        rr = getattr(self, "_rr", None)
+        if rr is None:
+            return
+        levels = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
+
+        def log():
+            self.rec.set_time(TIMELINE, duration=max(self._logged_until, 0.0))
+            self.rec.log("log", rr.TextLog(message, level=levels.get(level, rr.TextLogLevel.INFO)))
+        self._put(log)
+
+    def log_window(self, result, skipped: int = 0) -> None:
+        """One window result (:class:`service.worker.WindowResult` with its fit)."""
+        if result.fit is not None:
+            self._put(lambda: self._log_window(result, skipped))
+
+    def _log_window(self, result, skipped: int) -> None:
+        rr = self._rr
+        rec = self.rec
+        fit = result.fit
+        new = fit.t > self._logged_until + 1e-7
+        if new.any():
+            t = fit.t[new]
+            index = [rr.TimeColumn(TIMELINE, duration=t)]
+            for c, name in enumerate(CHANNELS):
+                for kind, values in (("measured", fit.y[new, c]), ("model", fit.prediction[new, c]),
+                                     ("residual", fit.residuals[new, c])):
+                    rec.send_columns(f"channels/{name}/{kind}", indexes=index,
+                                     columns=rr.Scalars.columns(scalars=values))
+            self._logged_until = float(t[-1])
+        rec.set_time(TIMELINE, duration=0.5 * (result.t_start + result.t_end))
+        for name, p in result.summary["parameters"].items():
+            if not p["free"] or name in STATE_NAMES or p["value"] is None:
+                continue
+            self._style_coefficient(name)
+            rec.log(f"coefficients/{name}/value", rr.Scalars(p["value"]))
+            if p["sigma"] is not None:
+                rec.log(f"coefficients/{name}/upper", rr.Scalars(p["value"] + p["sigma"]))
+                rec.log(f"coefficients/{name}/lower", rr.Scalars(p["value"] - p["sigma"]))
+        for key in ("V", "qbar", "p"):
+            rec.log(f"flight/{key}", rr.Scalars(getattr(result, key)))
+        for name, ch in result.summary["channels"].items():
+            if ch["rms"] is not None:
+                rec.log(f"fit/rms/{name}", rr.Scalars(ch["rms"]))
+            if ch["fit_percent"] is not None:
+                rec.log(f"fit/fit_percent/{name}", rr.Scalars(ch["fit_percent"]))
+        rec.log("fit/seconds", rr.Scalars(fit.fit_seconds))
+        rec.log("fit/iterations", rr.Scalars(float(fit.iterations)))
+        rec.log("fit/converged", rr.Scalars(1.0 if fit.converged else 0.0))
+        rec.log("fit/skipped", rr.Scalars(float(skipped)))
+        self.windows += 1
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Log what is queued, flush, and end the stream (writes the ``.rrd`` footer)."""
+        thread = self._thread
+        if thread is None:
+            return
+        with self._cond:
+            self._queue.append(None)
+            self._cond.notify()
+        thread.join(timeout)
+        self._thread = None
+        rec, self.rec = self.rec, None
+        if rec is not None:
+            try:
+                rec.flush(timeout_sec=5.0)
+                rec.disconnect()
+            except Exception as exc:
+                self.error = f"Rerun stream failed at the end ({type(exc).__name__}: {exc})"
+                if self.on_event is not None:
+                    self.on_event("warning", self.error)
+
+
+def viewer_listening(url: str, timeout: float = 1.0) -> bool:
+    """Whether something accepts TCP connections at a ``rerun+http://host:port/...`` URL."""
+    parts = urlsplit(url.removeprefix("rerun+"))
+    try:
+        with socket.create_connection((parts.hostname or "127.0.0.1", parts.port or 9876), timeout):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def _disconnect_later(rec) -> None:
+    """End a broken stream without waiting for it (rerun may wait seconds for a lost viewer)."""
+    def end():
+        try:
+            rec.disconnect()
+        except Exception:
+            pass
+    threading.Thread(target=end, name="rerun disconnect", daemon=True).start()

@@ -1,0 +1,550 @@
+"""The sliding-window worker: incoming samples -> a fit every ``step`` seconds.
+
+Windows lie on the grid ``[t0 + k step, t0 + k step + window)`` of telemetry
+time, ``t0`` the first IMU sample of the stream.  A window is complete when a
+sample at or after its end has arrived (or the stream has ended) and the
+flight conditions reach its last sample; they are interpolated linearly
+onto the IMU times.
+
+Threads: :meth:`WindowWorker.add_frames` is called by the ingest thread and
+only appends under a short lock; the fits run in the worker's own thread.
+When complete windows pile up faster than they are fitted, only the newest
+``max_backlog`` are kept and the older ones are skipped and counted, so the
+worker follows real time, ingest never waits, and memory stays bounded.
+
+Each window starts from the previous window's solution
+(:func:`estimator.fit.refit`; right after a model change, the previous values
+carried into the new model's parameter set, see :func:`warm_parameters`);
+when that does not converge or fits much worse than the previous window, a
+fresh fit (data guesses) is made and the better one kept.  The model can
+change at any time; the next window uses the new one.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field, replace
+from typing import Callable, Mapping
+
+import numpy as np
+
+from estimator.errors import DataError, FitError, SpinfitError
+from estimator.fit import fit, parameters_for, refit
+from estimator.model import Model
+from estimator.parameters import ParameterSet
+from estimator.results import FitResult
+from estimator.rigid_body import STATE_NAMES
+from estimator.start import initial_state, noise_floor
+from estimator.vehicle import FlightData, Vehicle
+from replay.frames import FlightFrame, ImuFrame
+
+from .options import FitSetup
+from .result_model import finite
+from .window_buffer import Series
+
+TIME_TOL = 1e-7
+"""Seconds: well below the wire's 1 us time resolution."""
+
+MIN_SAMPLES = 20
+"""A window with fewer IMU samples is not fitted."""
+
+WARM_MISFIT_RATIO = 1.5
+"""A warm start whose misfit exceeds this multiple of the previous window's is abandoned."""
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """A fitted window.
+
+    Attributes
+    ----------
+    index : int
+        Result number from 0.
+    window : int
+        Window number ``k`` on the grid of the current stream.
+    t_start, t_end : float
+        First and last sample time of the window (s).
+    V, qbar, p : float
+        Mean flight conditions over the window (m/s, Pa, rad/s).
+    start : str
+        ``"warm"`` or ``"cold"``.
+    fallback : str or None
+        Why a warm start was abandoned.
+    model_version : int
+    completed_at : float
+        Wall-clock time of the result (Unix s).
+    latency : float
+        Wall seconds from the window becoming complete to its result.
+    summary : dict
+        The fit as ``spinfit fit --json`` has it (non-finite numbers as None).
+    fit : FitResult or None
+        The fit itself (kept for the newest results only).
+    data : FlightData or None
+        The window's data (kept for the newest results only).
+    """
+
+    index: int
+    window: int
+    t_start: float
+    t_end: float
+    V: float
+    qbar: float
+    p: float
+    start: str
+    fallback: str | None
+    model_version: int
+    completed_at: float
+    latency: float
+    summary: dict = field(repr=False)
+    fit: FitResult | None = field(default=None, repr=False, compare=False)
+    data: FlightData | None = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        """``spinfit fit --json`` plus the window fields."""
+        out = finite({
+            "index": self.index, "window": self.window, "t_start": self.t_start, "t_end": self.t_end,
+            "V": self.V, "qbar": self.qbar, "p": self.p, "start": self.start, "fallback": self.fallback,
+            "model_version": self.model_version, "completed_at": self.completed_at,
+            "latency": self.latency})
+        out.update(self.summary)
+        return out
+
+    def value(self, name: str) -> float:
+        return self.summary["parameters"][name]["value"]
+
+    def sigma(self, name: str) -> float | None:
+        return self.summary["parameters"][name]["sigma"]
+
+    def stripped(self) -> "WindowResult":
+        """This result without the arrays (for long histories)."""
+        return replace(self, fit=None, data=None)
+
+
+def misfit(result: FitResult, floor: np.ndarray) -> float:
+    """Mean over channels of ``(residual rms / noise floor)^2``: about 1 for a good model."""
+    rms = np.array([c.rms for c in result.channels.values()])
+    return float(np.mean((rms / floor) ** 2))
+
+
+def warm_parameters(template: ParameterSet, previous: ParameterSet, data: FlightData,
+                    keep=()) -> ParameterSet:
+    """``template`` with the free values of ``previous`` and the initial state guessed from ``data``.
+
+    The status (free, fixed, tied) always comes from ``template``; the
+    previous window's initial state belongs to its own first sample, so the
+    state is taken from this window's first samples instead.
+    """
+    values = {}
+    for name in template.free_names:
+        if name in previous and name not in STATE_NAMES:
+            lo, hi = template[name].declaration.bounds
+            values[name] = min(max(previous[name].value, lo), hi)
+    out = template.with_values(values)
+    free = set(out.free_names) - set(keep)
+    state = {k: v for k, v in initial_state(data, out).items() if k in free and np.isfinite(v)}
+    return out.with_values(state)
+
+
+class WindowWorker:
+    """Fits sliding windows of incoming frames in a thread of its own.
+
+    Parameters
+    ----------
+    setup : FitSetup
+        The starting model, parameter set and user-fixed names
+        (:func:`service.options.setup`).
+    vehicle : Vehicle
+    window, step : float
+        Window length and spacing (s).
+    instruments : mapping, optional
+        Handbook values given to instrument parameters of effects added later.
+    weights : mapping, optional
+        Explicit channel weights (default maximum likelihood).
+    max_backlog : int
+        Complete windows that may wait; older ones are skipped.
+    history : int
+        Results kept for :meth:`results` (without their arrays).
+    keep_recent : int
+        Newest results kept with their fit and data (:meth:`recent`).
+    """
+
+    def __init__(self, setup: FitSetup, vehicle: Vehicle, *, window: float = 0.5, step: float = 0.25,
+                 instruments: Mapping[str, float] | None = None,
+                 weights: Mapping[str, float] | None = None, max_backlog: int = 1,
+                 history: int = 10_000, keep_recent: int = 8, clock: Callable[[], float] = time.monotonic):
+        if not (window > 0 and step > 0):
+            raise DataError(f"window {window} s and step {step} s must be positive")
+        if max_backlog < 1:
+            raise DataError(f"max_backlog {max_backlog}: expected at least 1")
+        self.vehicle = vehicle
+        self.window, self.step = float(window), float(step)
+        self.weights = weights
+        self.max_backlog = int(max_backlog)
+        self._clock = clock
+        self._initial = setup.params
+        self._initial_keep = setup.keep
+        self._instruments = dict(instruments or {})
+        self._model, self._template, self._keep = setup.model, setup.params, setup.keep
+        self._version = 0
+        restart = max(self.window, 1.0)
+        self._imu = Series(4, restart)
+        self._flight = Series(3, restart)
+        self._t0: float | None = None
+        self._next = 0                 # next window number not yet fitted nor skipped
+        self._ready_wall: dict[int, float] = {}
+        self._seen_complete = -1
+        self._finished = False
+        self._busy = False
+        self._stopping = False
+        self._prev: tuple[WindowResult, float] | None = None   # (result, its misfit)
+        self._results: deque[WindowResult] = deque(maxlen=history)
+        self._recent: deque[WindowResult] = deque(maxlen=keep_recent)
+        self._counts = Counter(fitted=0, skipped=0, failed=0, warm=0, cold=0, fallbacks=0, restarts=0)
+        self.last_error: str | None = None
+        self.error: BaseException | None = None
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._listeners: list[Callable[[WindowResult], None]] = []
+        self._event_listeners: list[Callable[[str, str], None]] = []
+
+    # -- lifecycle ---------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="window worker", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop after the fit in progress (waits up to ``timeout`` s for it)."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def subscribe(self, listener: Callable[[WindowResult], None]) -> None:
+        """Call ``listener(result)`` (from the worker thread) for every new result."""
+        self._listeners.append(listener)
+
+    def unsubscribe(self, listener) -> None:
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+
+    def on_event(self, listener: Callable[[str, str], None]) -> None:
+        """Call ``listener(level, message)`` for model changes, skips and failures."""
+        self._event_listeners.append(listener)
+
+    def _emit(self, level: str, message: str) -> None:
+        for listener in list(self._event_listeners):
+            try:
+                listener(level, message)
+            except Exception:
+                pass
+
+    # -- ingest side ---------------------------------------------------------------
+    def add_frames(self, frames) -> None:
+        """Take frames (any mix of IMU and flight frames, in arrival order)."""
+        imu = [f for f in frames if type(f) is ImuFrame]
+        fl = [f for f in frames if type(f) is FlightFrame]
+        events = []
+        with self._cond:
+            if fl:
+                a = np.array(fl, dtype=float)
+                if self._flight.extend(a[:, 1] * 1e-6, a[:, 2:]):
+                    events.append(("warning", "flight-condition times went back: a new stream"))
+            if imu:
+                a = np.array(imu, dtype=float)
+                if self._imu.extend(a[:, 1] * 1e-6, a[:, 2:]):
+                    self._restart()
+                    events.append(("warning", "IMU times went back: a new stream; the window grid starts over"))
+                if self._t0 is None and len(self._imu):
+                    self._t0 = self._imu.first_t
+            events += self._drop_backlog()
+            self._cond.notify_all()
+        for e in events:
+            self._emit(*e)
+
+    def finish_input(self) -> None:
+        """The stream has ended: the last windows are complete."""
+        with self._cond:
+            self._finished = True
+            events = self._drop_backlog()
+            self._cond.notify_all()
+        for e in events:
+            self._emit(*e)
+
+    def _restart(self) -> None:
+        """The sender's clock went back: windows of the old stream not fitted yet are skipped."""
+        self._counts["restarts"] += 1
+        self._counts["skipped"] += max(0, self._seen_complete - self._next + 1)
+        self._t0 = None
+        self._next = 0
+        self._seen_complete = -1
+        self._ready_wall.clear()
+
+    # -- the window grid (under the lock) --------------------------------------------
+    def _start_of(self, k: int) -> float:
+        return self._t0 + k * self.step
+
+    def _imu_complete(self) -> int:
+        """Newest window number whose IMU samples are all in (-1: none)."""
+        last = self._imu.last_t
+        if self._t0 is None or last is None:
+            return -1
+        if self._finished:
+            last += 1.5 * (self._imu.median_interval() or 0.0)
+        return int(np.floor((last - self._t0 - self.window + TIME_TOL) / self.step))
+
+    def _ready(self) -> int:
+        """Newest window number that can be fitted now."""
+        k = self._imu_complete()
+        if k < 0 or self._finished:
+            return k
+        fl = self._flight.last_t
+        if fl is None:
+            return -1
+        dt = self._imu.median_interval() or 0.0
+        kf = int(np.floor((fl + dt - self._t0 - self.window + 2 * TIME_TOL) / self.step))
+        return min(k, kf)
+
+    def _drop_backlog(self) -> list[tuple[str, str]]:
+        """Skip the complete windows beyond ``max_backlog``; trim the samples no window needs."""
+        if self._t0 is None:
+            return []
+        newest = self._imu_complete()
+        now = self._clock()
+        for k in range(max(self._seen_complete + 1, newest - self.max_backlog + 1), newest + 1):
+            self._ready_wall[k] = now
+        self._seen_complete = max(self._seen_complete, newest)
+        events = []
+        oldest = newest - self.max_backlog + 1
+        if oldest > self._next:
+            n = oldest - self._next
+            self._counts["skipped"] += n
+            events.append(("info", f"behind real time: skipped {n} window{'s' if n > 1 else ''} "
+                                   f"(next fitted starts at {self._start_of(oldest):.3f} s)"))
+            self._next = oldest
+        for k in [k for k in self._ready_wall if k < self._next]:
+            del self._ready_wall[k]
+        start = self._start_of(self._next) - TIME_TOL
+        self._imu.trim_before(start)
+        self._flight.trim_before(start, keep=2)
+        return events
+
+    def _window_data(self, k: int) -> FlightData:
+        a = self._start_of(k) - TIME_TOL
+        t, y = self._imu.between(a, a + self.window)
+        if t.size < MIN_SAMPLES:
+            raise DataError(f"window {a:.3f} s holds {t.size} IMU samples; at least {MIN_SAMPLES} are needed")
+        ft, fv = self._flight.t, self._flight.values
+        if ft.size == 0:
+            raise DataError("no flight-condition frames (/flight) have arrived")
+        tol = self._flight.median_interval() or self.window
+        if ft[0] > t[0] + tol:
+            raise DataError(f"flight conditions start at {ft[0]:.3f} s, after the window's first sample at {t[0]:.3f} s")
+        cond = [np.interp(t, ft, fv[:, i]) for i in range(3)]
+        return FlightData(t, y, cond[0], cond[1], cond[2], self.vehicle)
+
+    def _take_job(self):
+        """The next window to fit, or None (under the lock)."""
+        if self._t0 is None or self._next > self._ready():
+            return None
+        k = self._next
+        self._next += 1
+        ready_wall = self._ready_wall.pop(k, self._clock())
+        try:
+            data = self._window_data(k)
+        except DataError as exc:
+            return k, exc, None, None, None, None, ready_wall
+        return k, data, self._model, self._template, self._keep, self._version, ready_wall
+
+    # -- the fit thread ------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while True:
+                with self._cond:
+                    job = None
+                    while job is None:
+                        if self._stopping:
+                            return
+                        job = self._take_job()
+                        if job is None:
+                            self._cond.notify_all()          # idle: wake wait_idle()
+                            self._cond.wait(0.25)
+                    self._busy = True
+                    prev = self._prev
+                try:
+                    self._do(job, prev)
+                finally:
+                    with self._cond:
+                        self._busy = False
+                        self._cond.notify_all()
+        except BaseException as exc:                          # never die silently
+            self.error = exc
+            self.last_error = f"worker stopped: {type(exc).__name__}: {exc}"
+            self._emit("error", self.last_error)
+
+    def _do(self, job, prev) -> None:
+        k, data, model, template, keep, version, ready_wall = job
+        if isinstance(data, DataError):
+            self._failed(k, str(data))
+            return
+        try:
+            fitted, start, fallback, m = self._fit(model, template, keep, data, prev)
+        except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self._failed(k, f"{type(exc).__name__}: {exc}" if not isinstance(exc, SpinfitError) else str(exc))
+            return
+        now = self._clock()
+        with self._cond:
+            result = WindowResult(
+                index=self._counts["fitted"], window=k, t_start=float(data.t[0]), t_end=float(data.t[-1]),
+                V=float(data.V.mean()), qbar=float(data.qbar.mean()), p=float(data.p.mean()),
+                start=start, fallback=fallback, model_version=version, completed_at=time.time(),
+                latency=max(0.0, now - ready_wall), summary=finite(fitted.to_dict()), fit=fitted, data=data)
+            self._counts["fitted"] += 1
+            self._counts[start] += 1
+            self._counts["fallbacks"] += fallback is not None
+            self._prev = (result, m)
+            self._results.append(result.stripped())
+            self._recent.append(result)
+        if fallback:
+            self._emit("warning", f"window {result.t_start:.3f}-{result.t_end:.3f} s: warm start abandoned "
+                                  f"({fallback}); fitted from data guesses")
+        for w in fitted.warnings:
+            self._emit("warning", f"window {result.t_start:.3f}-{result.t_end:.3f} s: {w}")
+        for listener in list(self._listeners):
+            try:
+                listener(result)
+            except Exception as exc:
+                self._emit("warning", f"result listener failed: {type(exc).__name__}: {exc}")
+
+    def _failed(self, k: int, reason: str) -> None:
+        with self._cond:
+            self._counts["failed"] += 1
+            self.last_error = f"window {k}: {reason}"
+        self._emit("warning", f"window {k} not fitted: {reason}")
+
+    def _fit(self, model: Model, template: ParameterSet, keep, data: FlightData, prev):
+        """Warm start from ``prev`` if it can, else a fresh fit; ``(fit, start, fallback, misfit)``."""
+        scale = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
+        floor = np.maximum(noise_floor(data.y), 1e-9 * scale + 1e-15)
+        tried = []
+        fallback = None
+        if prev is not None:
+            last, last_misfit = prev
+            try:
+                if last.fit.model.effects == model.effects:
+                    warm = refit(last.fit, data, weights=self.weights)
+                else:                                   # the model changed: the new one's parameter set
+                    params = warm_parameters(template, last.fit.parameters, data, keep)
+                    warm = fit(model, data, params, guess=False, weights=self.weights)
+                m = misfit(warm, floor)
+                if warm.converged and m <= WARM_MISFIT_RATIO * last_misfit:
+                    return warm, "warm", None, m
+                fallback = ("did not converge" if not warm.converged else
+                            f"misfit {m:.3g} against {last_misfit:.3g} in the previous window")
+                tried.append((warm.converged, -m, "warm", warm))
+            except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                fallback = f"{type(exc).__name__}: {exc}"
+        try:
+            cold = fit(model, data, template, keep=keep, weights=self.weights)
+        except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError):
+            if not tried:
+                raise
+        else:
+            tried.append((cold.converged, -misfit(cold, floor), "cold", cold))
+        converged, neg_m, start, best = max(tried, key=lambda x: (x[0], x[1]))
+        return best, start, (fallback if start == "cold" else None), -neg_m
+
+    # -- the model --------------------------------------------------------------------
+    def _template_for(self, model: Model) -> ParameterSet:
+        """The user's options where they apply, handbook values for new instrument parameters."""
+        out = parameters_for(model, self._initial)
+        for name, value in self._instruments.items():
+            if name in out and name not in self._initial and out[name].tie is None:
+                lo, hi = out[name].declaration.bounds
+                out = out.with_value(name, min(max(value, lo), hi))
+        return out
+
+    def _change_model(self, change: Callable[[Model], Model], what: str) -> Model:
+        with self._cond:
+            model = change(self._model)          # raises ModelError for a change that cannot be made
+            template = self._template_for(model)
+            if not template.free_names:
+                raise FitError(f"the model {model} would have no free parameter")
+            self._model, self._template = model, template
+            self._keep = frozenset(n for n in self._initial_keep if n in template)
+            self._version += 1
+            version = self._version
+        self._emit("info", f"model {version}: {what}; now {model} (from the next window)")
+        return model
+
+    def add_effect(self, name: str) -> Model:
+        """Add a catalog effect (raises ModelError: unknown or already there)."""
+        return self._change_model(lambda m: m.with_effect(name), f"added {name}")
+
+    def remove_effect(self, name: str) -> Model:
+        """Remove an effect (raises ModelError if it is not in the model)."""
+        return self._change_model(lambda m: m.without_effect(name), f"removed {name}")
+
+    def model_state(self) -> tuple[Model, ParameterSet, int]:
+        """The current model, its starting parameter set and its version."""
+        with self._cond:
+            return self._model, self._template, self._version
+
+    # -- results and counters ---------------------------------------------------------
+    def latest(self) -> WindowResult | None:
+        with self._cond:
+            return self._results[-1] if self._results else None
+
+    def results(self, since: float | None = None, limit: int | None = None) -> list[WindowResult]:
+        """Results whose window ends after ``since`` (s), oldest first; at most the newest ``limit``."""
+        with self._cond:
+            out = [r for r in self._results if since is None or r.t_end > since]
+        return out[-limit:] if limit else out
+
+    def recent(self) -> list[WindowResult]:
+        """The newest results with their fit and data (for diagnosis), oldest first."""
+        with self._cond:
+            return list(self._recent)
+
+    def stats(self) -> dict:
+        with self._cond:
+            ready = self._ready()
+            newest = self._imu_complete()
+            return {
+                **self._counts,
+                "pending": max(0, newest - self._next + 1),
+                "ready": max(0, ready - self._next + 1),
+                "busy": self._busy,
+                "imu_received": self._imu.received, "imu_rejected": self._imu.rejected,
+                "flight_received": self._flight.received, "flight_rejected": self._flight.rejected,
+                "imu_buffered": len(self._imu), "flight_buffered": len(self._flight),
+                "first_t": self._t0, "last_t": self._imu.last_t,
+            }
+
+    def idle(self) -> bool:
+        """No fit running and no window ready."""
+        with self._cond:
+            return self._is_idle()
+
+    def _is_idle(self) -> bool:
+        return not self._busy and (self._t0 is None or self._next > self._ready())
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Wait until every window that can be fitted has been; False on timeout."""
+        end = None if timeout is None else self._clock() + timeout
+        with self._cond:
+            while not self._is_idle():
+                if self.error is not None or not self.running:
+                    return False
+                left = None if end is None else end - self._clock()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(0.1 if left is None else min(left, 0.1))
+            return True

@@ -1,0 +1,254 @@
+"""The sliding-window worker and its sample buffer, without HTTP."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import service.worker as worker_module
+from helpers import ROCKET
+from replay.frames import FlightFrame, ImuFrame
+from replay.serial_out import recording_frames
+from service.options import setup
+from service.rerun_sink import RerunSink, RerunTargetError, parse_target
+from service.window_buffer import Series
+from service.worker import WindowWorker
+from service_support import NOISE, wait_for, write_flight
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    rec, truth = write_flight(tmp_path_factory.mktemp("w") / "f.mcap", duration=1.5, noise=NOISE, seed=3)
+    return rec, list(recording_frames(rec)), truth
+
+
+def make_worker(effects=(), **kw):
+    w = WindowWorker(setup(effects), ROCKET, **kw)
+    w.start()
+    return w
+
+
+def test_series_keeps_time_order_rejects_and_restarts():
+    s = Series(1, restart_after=1.0, capacity=4)
+    s.extend(np.array([0.0, 0.1, 0.2]), np.array([[1.0], [2.0], [3.0]]))
+    s.extend(np.array([0.15, 0.3, np.nan, 0.4]), np.array([[9.0], [4.0], [5.0], [np.inf]]))
+    assert s.t.tolist() == [0.0, 0.1, 0.2, 0.3] and s.values[:, 0].tolist() == [1, 2, 3, 4]
+    assert (s.received, s.rejected, s.restarts) == (7, 3, 0)
+    s.trim_before(0.15, keep=1)
+    assert s.t.tolist() == [0.1, 0.2, 0.3]
+    t, v = s.between(0.1, 0.3)
+    assert t.tolist() == [0.1, 0.2] and v[:, 0].tolist() == [2, 3]
+    for k in range(100):                                   # grows, stays compact
+        s.extend(np.array([1.0 + k]), np.array([[k]]))
+        s.trim_before(k - 3.0)
+    assert len(s) <= 6 and s.capacity <= 16
+    assert s.extend(np.array([0.5]), np.array([[0.0]])) and s.restarts == 1 and s.t.tolist() == [0.5]
+
+
+def test_windows_lie_on_the_grid_and_results_have_the_fit_json_shape(flight):
+    rec, frames, truth = flight
+    w = make_worker(max_backlog=100)
+    try:
+        w.add_frames(frames)
+        w.finish_input()
+        assert w.wait_idle(60)
+        results = w.results()
+    finally:
+        w.stop()
+    # 0 .. 1.499 s, the stream ended: windows at 0, 0.25, 0.5, 0.75, 1.0
+    assert [r.window for r in results] == [0, 1, 2, 3, 4]
+    assert [r.t_start for r in results] == pytest.approx([0, 0.25, 0.5, 0.75, 1.0])
+    assert [r.t_end for r in results] == pytest.approx([0.499, 0.749, 0.999, 1.249, 1.499])
+    assert [r.start for r in results] == ["cold"] + ["warm"] * 4
+    d = results[-1].to_dict()
+    assert results[-1].fit is None and w.recent()[-1].fit is not None      # the long history keeps no arrays
+    assert set(w.recent()[-1].fit.to_dict()) <= set(d)
+    assert {"index", "window", "t_start", "t_end", "V", "qbar", "p", "start", "fallback", "latency"} <= set(d)
+    json.dumps(d, allow_nan=False)
+    r = results[-1]
+    mask = (rec.flight_t >= r.t_start - 0.01) & (rec.flight_t <= r.t_end + 0.01)
+    assert rec.flight[mask, 0].min() < r.V < rec.flight[mask, 0].max()
+    for name in ("Cma", "Cza", "Cmq"):
+        assert r.sigma(name) > 0 and abs(r.value(name) - truth[name]) < 4 * r.sigma(name)
+    assert all(set(p) >= {"value", "sigma", "free", "unit"} for p in d["parameters"].values())
+    assert set(d["channels"]) == {"q", "r", "ay", "az"} and d["channels"]["q"]["fit_percent"] > 90
+
+
+def test_behind_real_time_it_skips_windows_counts_them_and_memory_stays_bounded(flight):
+    _, frames, _ = flight
+    w = make_worker(max_backlog=1)
+    try:
+        w.add_frames(frames)          # 1.5 s of telemetry at once: far ahead of the fitter
+        w.finish_input()
+        assert w.wait_idle(60)
+        stats = w.stats()
+    finally:
+        w.stop()
+    assert stats["fitted"] + stats["skipped"] == 5 and stats["skipped"] >= 3
+    assert [r.window for r in w.results()][-1] == 4                  # the newest window is the one fitted
+    assert stats["imu_buffered"] <= 500 + 1 and stats["flight_buffered"] <= 50 + 4
+
+
+def test_ingest_never_waits_for_a_fit(flight, monkeypatch):
+    _, frames, _ = flight
+    started, release = threading.Event(), threading.Event()
+    real_fit = worker_module.fit
+
+    def slow_fit(*args, **kw):                  # a fit that takes as long as the test wants
+        started.set()
+        release.wait(10)
+        return real_fit(*args, **kw)
+    monkeypatch.setattr(worker_module, "fit", slow_fit)
+    w = make_worker(max_backlog=1)
+    try:
+        imu = [f for f in frames if type(f) is ImuFrame]
+        w.add_frames(frames[:700])
+        assert started.wait(10)
+        slowest = 0.0
+        for k in range(700, len(frames), 10):
+            t0 = time.perf_counter()
+            w.add_frames(frames[k:k + 10])
+            slowest = max(slowest, time.perf_counter() - t0)
+        stats = w.stats()
+        assert stats["busy"] and stats["imu_received"] == len(imu)
+        assert stats["skipped"] >= 2 and stats["pending"] == 1          # behind: only the newest waits
+    finally:
+        release.set()
+        w.stop()
+    assert slowest < 0.05
+
+
+def test_a_model_change_applies_from_the_next_window(flight):
+    _, frames, _ = flight
+    w = make_worker(max_backlog=100)
+    events = []
+    w.on_event(lambda level, msg: events.append(msg))
+    try:
+        w.add_frames([f for f in frames if f.t_us < 760_000])     # windows 0 and 1 complete
+        wait_for(lambda: len(w.results()) == 2 and w.idle(), what="two windows")
+        w.add_effect("trim")
+        with pytest.raises(ValueError, match="already"):
+            w.add_effect("trim")
+        with pytest.raises(ValueError, match="valid effects"):
+            w.add_effect("warp_drive")
+        w.add_frames([f for f in frames if f.t_us >= 760_000])
+        w.finish_input()
+        assert w.wait_idle(60)
+    finally:
+        w.stop()
+    results = w.results()
+    assert [r.model_version for r in results] == [0, 0, 1, 1, 1]
+    assert [r.summary["effects"] for r in results] == [[]] * 2 + [["trim"]] * 3
+    assert "Cm0" in results[2].summary["parameters"] and results[2].start == "warm"
+    assert any("added trim" in m for m in events)
+    model, params, version = w.model_state()
+    assert model.effects == ("trim",) and version == 1 and "Cn0" in params.free_names
+
+
+def test_a_warm_start_that_diverges_falls_back_to_a_fresh_fit(flight, monkeypatch):
+    _, frames, _ = flight
+    real_refit = worker_module.refit
+    monkeypatch.setattr(worker_module, "refit", lambda *a, **k: replace(real_refit(*a, **k), converged=False))
+    w = make_worker(max_backlog=100)
+    try:
+        w.add_frames(frames)
+        w.finish_input()
+        assert w.wait_idle(60)
+    finally:
+        w.stop()
+    results = w.results()
+    assert all(r.start == "cold" for r in results)
+    assert [r.fallback for r in results] == [None] + ["did not converge"] * 4
+    assert w.stats()["fallbacks"] == 4
+
+
+def test_windows_that_cannot_be_fitted_are_counted_not_fatal():
+    w = make_worker()
+    try:
+        imu = [ImuFrame(k, k * 1000, 0.0, 0.0, 0.0, 0.0) for k in range(800)]     # no flight conditions at all
+        w.add_frames(imu)
+        w.finish_input()
+        assert w.wait_idle(30)
+        stats = w.stats()
+        assert stats["failed"] == 1 and stats["fitted"] == 0 and w.running
+        assert "no flight-condition frames" in w.last_error
+        w2 = make_worker()
+        w2.add_frames([FlightFrame(0, 0, 300.0, 5e4, 10.0)] + imu[:300])
+        w2.add_frames([FlightFrame(0, 200_000, np.nan, 5e4, 10.0)])
+        assert w2.stats()["flight_rejected"] == 1
+        w2.stop()
+    finally:
+        w.stop()
+
+
+def test_a_sender_restart_starts_the_window_grid_over(flight):
+    _, frames, _ = flight
+    w = make_worker(max_backlog=100)
+    try:
+        first = [f for f in frames if f.t_us < 1_200_000]
+        w.add_frames(first)
+        wait_for(lambda: len(w.results()) == 3 and w.idle(), what="the first stream's windows")
+        w.add_frames(first)          # the sender restarted: times from 0 again
+        w.finish_input()
+        assert w.wait_idle(60)
+        stats = w.stats()
+    finally:
+        w.stop()
+    assert stats["restarts"] == 1 and stats["skipped"] == 0
+    assert [(r.window, round(r.t_start, 3)) for r in w.results()] == [(0, 0.0), (1, 0.25), (2, 0.5)] * 2
+
+
+def test_rerun_targets_and_spawn_without_a_display(monkeypatch, tmp_path):
+    assert parse_target("off") == ("off", None) and parse_target("save:a.rrd") == ("save", "a.rrd")
+    assert parse_target("connect") == ("connect", None)
+    assert parse_target("connect:rerun+http://127.0.0.1:9876/proxy")[1].startswith("rerun+http")
+    for bad in ("save:", "spawn:x", "file:a.rrd", "nonsense"):
+        with pytest.raises(RerunTargetError, match="expected off, spawn"):
+            parse_target(bad)
+    with pytest.raises(RerunTargetError, match="no_such_dir"):
+        RerunSink(f"save:{tmp_path}/no_such_dir/x.rrd")
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(k, raising=False)
+    heard = []
+    t0 = time.monotonic()
+    sink = RerunSink("spawn", on_event=lambda level, msg: heard.append((level, msg)))
+    assert time.monotonic() - t0 < 2.0
+    assert not sink.active and "no display" in sink.error and heard[0][0] == "warning"
+    sink.log_text("info", "nothing happens")
+    sink.close()
+
+
+def test_a_rerun_stream_that_breaks_turns_itself_off(tmp_path):
+    sink = RerunSink(f"save:{tmp_path / 'x.rrd'}")
+    heard = []
+    sink.on_event = lambda level, msg: heard.append(msg)
+
+    class Broken:
+        def __getattr__(self, name):
+            def fail(*a, **k):
+                raise RuntimeError("gRPC has been unable to connect")
+            return fail
+    real, sink.rec = sink.rec, Broken()
+    sink.log_text("info", "x")
+    sink.close()
+    real.disconnect()
+    assert not sink.active and "Rerun is off" in heard[0] and len(heard) == 1
+
+
+def test_rerun_connect_without_a_viewer_turns_itself_off_at_once():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]                # nothing listens there once closed
+    heard = []
+    t0 = time.monotonic()
+    sink = RerunSink(f"connect:rerun+http://127.0.0.1:{port}/proxy", on_event=lambda l, m: heard.append(m))
+    assert time.monotonic() - t0 < 2.0
+    assert not sink.active and "no Rerun viewer is listening" in heard[0]
+    sink.close()
