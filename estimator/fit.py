@@ -1,8 +1,9 @@
 """Output-error fit: ``scipy.optimize.least_squares`` on the exact model.
 
 Weighting is maximum likelihood by default: the per-channel noise variances
-are estimated from the residuals and the fit is repeated until they settle
-(the relaxation algorithm of Iliff and Maine).  Explicit weights multiply the
+are estimated from the residuals and the fit is repeated until they settle,
+to 1% or to their own statistical precision ``1/sqrt(2N)`` (the relaxation
+algorithm of Iliff and Maine).  Explicit weights multiply the
 squared residuals instead, and the covariance then takes the sandwich form.
 """
 
@@ -24,7 +25,7 @@ from .results import FitResult, channel_stats
 from .start import noise_floor, starting_values
 from .vehicle import CHANNELS, FlightData
 
-_SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes
+_SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes (at least)
 
 
 def parameters_for(model: Model, previous: ParameterSet | None = None) -> ParameterSet:
@@ -120,7 +121,7 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
                                  if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
-                 kw.get("max_evaluations", 200), [], sigma=sigma)
+                 kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma)
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -217,7 +218,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         new = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), floor)
         change = np.max(np.abs(np.log(new / sig)))
         sig = new
-        if change < _SETTLED:
+        # settled: changing less than 1%, or than the estimates' own precision 1/sqrt(2N)
+        if change < max(_SETTLED, 1.0 / np.sqrt(2.0 * data.n)):
             settled = True
             break
     if not settled:

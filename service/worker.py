@@ -122,6 +122,10 @@ class WindowResult:
         return replace(self, fit=None, data=None)
 
 
+SLIDING_TOL = 1e-6
+"""Relative tolerance of a warm window fit: a window's solution moves far less than its sigmas."""
+
+
 def misfit(result: FitResult, floor: np.ndarray) -> float:
     """Mean over channels of ``(residual rms / noise floor)^2``: about 1 for a good model."""
     rms = np.array([c.rms for c in result.channels.values()])
@@ -439,7 +443,7 @@ class WindowWorker:
             last, last_misfit = prev
             try:
                 if last.fit.model.effects == model.effects:
-                    warm = refit(last.fit, data, weights=self.weights)
+                    warm = refit(last.fit, data, weights=self.weights, tol=SLIDING_TOL)
                 else:                                   # the model changed: the new one's parameter set
                     params = warm_parameters(template, last.fit.parameters, data, keep)
                     warm = fit(model, data, params, guess=False, weights=self.weights)

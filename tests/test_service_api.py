@@ -37,7 +37,7 @@ def test_the_openapi_document_describes_every_endpoint(client):
                 ("/model", "get"), ("/model/effects", "post"), ("/model/effects/{name}", "delete"),
                 ("/stream", "get"), ("/diagnosis", "get")}
     assert expected <= {(p, m) for p, ms in paths.items() for m in ms}
-    for path, method in expected - {("/stream", "get"), ("/diagnosis", "get")}:
+    for path, method in expected - {("/stream", "get")}:
         schema = paths[path][method]["responses"]["200"]["content"]["application/json"]["schema"]
         assert "$ref" in schema, (path, schema)
     assert "text/event-stream" in paths["/stream"]["get"]["responses"]["200"]["content"]
@@ -138,14 +138,6 @@ def test_the_stream_sends_window_results_as_server_sent_events(client):
     assert events[-1]["data"]["parameters"]["Cma"]["value"] == windows[-1]["parameters"]["Cma"]["value"]
 
 
-def test_diagnosis_answers_503_until_it_can_be_imported(client, monkeypatch):
-    from service.api.routers import diagnosis
-
-    monkeypatch.setattr(diagnosis, "diagnose", None)
-    r = client.get("/diagnosis")
-    assert r.status_code == 503 and "not available" in r.json()["detail"]
-
-
 def test_before_any_window_latest_is_404_and_nothing_is_500():
     line = PtyLine()
     try:
@@ -153,7 +145,8 @@ def test_before_any_window_latest_is_404_and_nothing_is_500():
             r = no_server_error(c.get("/coefficients/latest"))
             assert r.status_code == 404 and "no window fitted yet" in r.json()["detail"]
             assert get(c, "/coefficients").json()["count"] == 0
-            assert c.get("/diagnosis").status_code in (409, 503)      # no window yet, or no diagnosis yet
+            r = no_server_error(c.get("/diagnosis"))
+            assert r.status_code == 409 and "no window fitted yet" in r.json()["detail"]
             h = get(c, "/health").json()
             assert h["status"] == "ok" and h["source"]["state"] == "connected"
             assert get(c, "/ingest").json()["samples"]["last_t"] is None

@@ -215,3 +215,32 @@ def test_a_source_that_dies_mid_run_is_reported_and_the_results_are_kept(tmp_pat
             assert get(client, "/coefficients/latest").status_code == 200
     finally:
         line.close()
+
+
+def test_the_live_loop_diagnose_add_the_effect_diagnose_again(tmp_path):
+    """GET /diagnosis names the missing effect; POST /model/effects adds it; then it is adequate."""
+    noise = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
+    lag = {"gyro_wn": 140.0, "gyro_zeta": 0.65}
+    rec, truth = write_flight(tmp_path / "lag.mcap", effects={"gyro_dynamics"}, params=lag, duration=2.0,
+                              noise=noise, seed=8)
+    line = PtyLine()
+    settings = Settings(serial=line.path, vehicle=ROCKET, effects=(), max_backlog=100)
+    try:
+        with serving(settings) as client:
+            write_all(line, stream_bytes(rec))
+            windows_done(client, expected=6)        # the last half window waits for more data
+            d = get(client, "/diagnosis", timeout=120).json()
+            assert d["effects"] == [] and d["adequate"] is False
+            first = d["candidates"][0]
+            assert first["significant"] and "gyro_dynamics" in [first["effect"], *first["equivalent_to"]]
+            assert first["parameters"]["gyro_wn"]["value"] == pytest.approx(140.0, rel=0.05) \
+                or first["effect"] != "gyro_dynamics"
+            assert "gyro_dynamics" in d["summary"]
+            assert client.post("/model/effects", json={"effect": "gyro_dynamics"}).status_code == 200
+            d2 = get(client, "/diagnosis", timeout=120).json()   # the newest window, refitted with it
+            assert d2["effects"] == ["gyro_dynamics"] and d2["window"]["refitted"] is True
+            assert d2["adequate"] is True, d2["summary"]
+            for c in ("q", "r"):
+                assert d2["channels"][c]["rms"] < 1.15 * noise[c]
+    finally:
+        line.close()

@@ -1,41 +1,80 @@
-"""``GET /diagnosis``: which effect the model is missing, on the newest window.
+"""``GET /diagnosis``: where the current model fails and which effect would explain it.
 
-The slot for ``estimator.diagnosis.diagnose`` (issue 5).  Until that module
-can be imported this answers 503.  The hook it uses is
-:meth:`service.worker.WindowWorker.recent`: the newest window results with
-their fit and data.
+Diagnoses the current model on the newest fitted window (refitting that
+window first when the model has changed since it was fitted), with
+:func:`estimator.diagnosis.diagnose`: the "see where it fails, learn which
+effect is missing" step, live; ``POST /model/effects`` is the "add it" step.
 """
 
 from fastapi import APIRouter, Depends, HTTPException
+from pydantic import BaseModel, ConfigDict
 
+from estimator.diagnosis import diagnose
 from estimator.errors import SpinfitError
+from estimator.fit import fit, parameters_for
 
 from ...pipeline import Pipeline
 from ...result_model import finite
 from ..deps import get_pipeline
 from ..schemas import Problem
 
-try:
-    from estimator.diagnosis import diagnose
-except ImportError:           # not built yet
-    diagnose = None
-
 router = APIRouter(tags=["diagnosis"])
 
 
-@router.get("/diagnosis", responses={409: {"model": Problem}, 503: {"model": Problem}},
-            summary="Where the current model fails on the newest window and which effect would explain it")
+class ChannelDiagnosis(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    rms: float
+    noise_floor: float
+    fit_percent: float | None
+    at_floor: bool
+
+
+class CandidateDiagnosis(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    effect: str
+    significant: bool
+    delta_bic: float | None
+    parameters: dict
+    rms_after: dict
+    equivalent_to: list[str]
+
+
+class DiagnosisWindow(BaseModel):
+    index: int
+    t_start: float
+    t_end: float
+    refitted: bool
+
+
+class DiagnosisAnswer(BaseModel):
+    """The ``spinfit diagnose --json`` object for the newest window."""
+
+    model_config = ConfigDict(extra="allow")
+    effects: list[str]
+    adequate: bool
+    channels: dict[str, ChannelDiagnosis]
+    candidates: list[CandidateDiagnosis]
+    summary: str
+    window: DiagnosisWindow
+
+
+@router.get("/diagnosis", response_model=DiagnosisAnswer, responses={409: {"model": Problem}},
+            summary="Where the current model fails on the newest window, and which effect explains it")
 def get_diagnosis(pipeline: Pipeline = Depends(get_pipeline)) -> dict:
-    if diagnose is None:
-        raise HTTPException(503, "diagnosis not available yet (estimator.diagnosis cannot be imported)")
     recent = pipeline.worker.recent()
     if not recent:
         raise HTTPException(409, "no window fitted yet: nothing to diagnose")
     latest = recent[-1]
+    model, _, _ = pipeline.worker.model_state()
     try:
-        result = diagnose(latest.fit.model, latest.data, result=latest.fit)
+        result = latest.fit
+        refitted = result.model.effects != model.effects
+        if refitted:
+            result = fit(model, latest.data, parameters_for(model, result.parameters))
+        answer = diagnose(model, latest.data, result=result)
     except SpinfitError as exc:
         raise HTTPException(409, f"diagnosis failed: {exc}") from None
-    out = finite(result.to_dict())
-    out["window"] = {"index": latest.index, "t_start": latest.t_start, "t_end": latest.t_end}
+    out = finite(answer.to_dict())
+    out["window"] = {"index": latest.index, "t_start": latest.t_start, "t_end": latest.t_end,
+                     "refitted": refitted}
     return out
