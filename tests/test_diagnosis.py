@@ -182,10 +182,23 @@ def test_cli_diagnose_json_and_auto(tmp_path):
     assert "accel_bias" in [first["effect"], *first["equivalent_to"]]
     text = run("diagnose", tmp_path / "s.mcap", "--effects", "gyro_dynamics").stdout
     assert "candidate" in text and "accel_bias" in text.splitlines()[-1]
-    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--json")
+    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--json", "--rrd", tmp_path / "steps.rrd")
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     assert [s["added"] for s in doc["steps"]] == [None, "gyro_dynamics", "accel_bias"]
     assert all({"effects", "rms", "added"} <= s.keys() for s in doc["steps"])
     assert doc["adequate"] is True
+    # the Rerun file holds measured, model and residual of every step: the residual falls in it
+    import rerun.chunk
+    series = {}
+    for chunk in rerun.chunk.RrdReader(str(tmp_path / "steps.rrd")).stream():
+        batch = chunk.to_record_batch()
+        for col in batch.schema.names:
+            if col.endswith("Scalars:scalars"):
+                vals = np.concatenate([np.ravel(v) for v in batch.column(col).to_pylist() if v is not None])
+                series.setdefault(str(chunk.entity_path), []).append(vals)
+    for k, step in enumerate(doc["steps"]):
+        resid = np.concatenate(series[f"/steps/{k}/q/residual"])
+        assert np.sqrt(np.mean(resid ** 2)) == pytest.approx(step["rms"]["q"], rel=1e-6)
+    assert f"/steps/2/az/model" in series and "/channels/az/measured" in series
     assert run("diagnose", tmp_path / "s.mcap", "--auto", "--max-steps", "0").returncode == 1

@@ -18,6 +18,8 @@ def add_arguments(p):
     p.add_argument("--auto", action="store_true",
                    help="add the best significant effect and refit, until the model is adequate")
     p.add_argument("--max-steps", type=int, default=6, help="with --auto: most effects to add (default 6)")
+    p.add_argument("--rrd", metavar="PATH.rrd",
+                   help="with --auto: write measured, model and residual of every step to a Rerun file")
 
 
 def _step_line(i, step) -> str:
@@ -30,9 +32,11 @@ def _step_line(i, step) -> str:
 
 
 def run(args) -> int:
+    from estimator.errors import ParameterError
     if args.max_steps < 1:
-        from estimator.errors import ParameterError
         raise ParameterError("--max-steps must be at least 1")
+    if args.rrd and not args.auto:
+        raise ParameterError("--rrd records the steps of --auto; add --auto")
     rec, s, data = load(args)
     if not args.auto:
         d = diagnose(s.model, data, s.params, keep=s.keep)
@@ -49,6 +53,11 @@ def run(args) -> int:
     if not quiet:
         print(f"{'':<47} residual RMS (x noise floor) per channel", file=sys.stdout)
     steps = auto(s.model, data, s.params, keep=s.keep, max_steps=args.max_steps, on_step=show)
+    if args.rrd:
+        from ..rerun_steps import write_steps
+        write_steps(args.rrd, data, steps)
+        if not quiet:
+            print(f"Rerun recording of the steps: {args.rrd}")
     final = steps[-1].diagnosis
     if args.json:
         print(json.dumps({"steps": [st.to_dict() for st in steps], "adequate": final.adequate,
