@@ -20,6 +20,7 @@ per-sample Python work except the two unavoidable recurrences.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import expm as _expm
 
 _TOL = 1e-17     # state: to rounding
 _DTOL = 1e-14    # sensitivities: far below anything a fit or a covariance can notice
@@ -43,8 +44,10 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
         Halvings per matrix (see :func:`substeps`).
     """
     K, n, _ = F.shape
-    if K > 1 and np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
-        return np.broadcast_to(expm_batch(F[:1], s[:1]), F.shape).copy()   # constant conditions
+    if K == 1:
+        return _expm(F[0])[None]                    # one matrix: Pade with scaling and squaring
+    if np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
+        return np.broadcast_to(_expm(F[0]), F.shape).copy()   # constant conditions
     scale = np.ldexp(1.0, -s)[:, None, None]
     f = F * scale
     out = np.broadcast_to(np.eye(n), F.shape).copy()
@@ -178,6 +181,16 @@ def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
     expF : ndarray (K, n, n)
     L : ndarray (K, Q, n, n)
     """
+    if F.shape[0] == 1:      # one matrix: the block exponential per parameter (Pade)
+        n, Q = F.shape[-1], E.shape[1]
+        blk = np.zeros((2 * n, 2 * n))
+        blk[:n, :n] = blk[n:, n:] = F[0]
+        L = np.empty(E.shape)
+        for q in range(Q):
+            blk[:n, n:] = E[0, q]
+            X = _expm(blk)
+            L[0, q] = X[:n, n:]
+        return (_expm(F[0]) if Q == 0 else X[:n, :n])[None], L
     s = np.zeros(F.shape[0], dtype=int) if s is None else s
     scale = np.ldexp(1.0, -s)
     f = F * scale[:, None, None]
