@@ -68,10 +68,11 @@ if __name__ == "__main__":
     ours, t_ours = timed(fit_case, sc, data, "instrument")
     reps = [timed(fit_case, sc, data, "instrument")[1] for _ in range(20)]
     t_ours = float(np.median(reps))
-    naive, t_naive = timed(naive_fit, sc, data)
+    runs = [timed(naive_fit, sc, data) for _ in range(3)]
+    naive, t_naive = runs[0][0], float(np.median([t for _, t in runs]))
     print(f"spinfit (exact propagation, analytic sensitivities): {t_ours * 1e3:9.1f} ms "
           f"({ours.evaluations} model evaluations)")
-    print(f"straightforward (solve_ivp + finite differences):    {t_naive * 1e3:9.1f} ms "
+    print(f"straightforward (solve_ivp + finite differences):    {t_naive * 1e3:9.1f} ms median of 3 "
           f"({naive.nfev} function evaluations, {naive.njev} Jacobians, {naive.status=})")
     print(f"ratio: {t_naive / t_ours:.0f} times faster")
     print(f"{'':6}{'truth':>12}{'spinfit':>12}{'straightforward':>17}")
