@@ -41,15 +41,21 @@ def crb(sc, fit_result, sigma):
     return {n: float(np.sqrt(cov[i, i])) for i, n in enumerate(ps.free_names)}
 
 
-def coloured(sc, seed, phi=0.8):
-    _, clean = table1_data(seed, noisy=False)
-    rng = np.random.default_rng(10_000 + seed)
-    sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
-    w = rng.standard_normal(clean.y.shape) * sig * np.sqrt(1 - phi ** 2)
+def ar1_noise(shape, sigma, phi, seed):
+    """Stationary first-order autoregressive noise of standard deviation ``sigma`` per channel."""
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal(shape) * sigma * np.sqrt(1 - phi ** 2)
     e = np.zeros_like(w)
     e[0] = w[0] / np.sqrt(1 - phi ** 2)
     for k in range(1, len(w)):
         e[k] = phi * e[k - 1] + w[k]
+    return e
+
+
+def coloured(sc, seed, phi=0.8):
+    _, clean = table1_data(seed, noisy=False)
+    sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
+    e = ar1_noise(clean.y.shape, sig, phi, 10_000 + seed)
     return FlightData(clean.t, clean.y + e, clean.V, clean.qbar, clean.p, clean.vehicle)
 
 
@@ -87,12 +93,7 @@ def rocket_coloured(seeds: int, phi=0.8, duration=1.0):
     names = ("Cza", "Cma", "Cmq")
     est, sig, sigc = [], [], []
     for seed in range(seeds):
-        rng = np.random.default_rng(20_000 + seed)
-        w = rng.standard_normal(sim.y.shape) * noise * np.sqrt(1 - phi ** 2)
-        e = np.zeros_like(w)
-        e[0] = w[0] / np.sqrt(1 - phi ** 2)
-        for k in range(1, len(w)):
-            e[k] = phi * e[k - 1] + w[k]
+        e = ar1_noise(sim.y.shape, noise, phi, 20_000 + seed)
         r = fit(model, data0.with_y(sim.y_clean + e), params)
         est.append([r.value(k) for k in names])
         sig.append([r.sigma(k) for k in names])

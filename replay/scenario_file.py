@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -12,20 +11,14 @@ from estimator.scenario import Scenario
 from estimator.simulate import Simulation
 
 from .errors import RecordingError
+from .json_file import read_json
 from .recording import write_recording
 
 
 def load_scenario(path) -> Scenario:
     """Read and check a scenario file; one-line errors for bad ones."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise RecordingError(f"scenario file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"cannot read scenario file {path}: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise RecordingError(f"scenario file {path} is not JSON (line {exc.lineno}: {exc.msg})") from None
+    doc = read_json(path, "scenario file")
     try:
         return Scenario.from_dict(doc)
     except DataError as exc:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from estimator.errors import DataError
 from estimator.vehicle import Vehicle
 
 from .errors import RecordingError
+from .json_file import read_json
 
 
 def load_vehicle(path) -> Vehicle:
@@ -16,14 +16,7 @@ def load_vehicle(path) -> Vehicle:
     ``diameter``, ``ref_area``, SI units); a ``{"vehicle": {...}}`` wrapper,
     as in a scenario file, is accepted too."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise RecordingError(f"vehicle file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"cannot read vehicle file {path}: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise RecordingError(f"vehicle file {path} is not JSON (line {exc.lineno}: {exc.msg})") from None
+    doc = read_json(path, "vehicle file")
     if isinstance(doc, dict) and isinstance(doc.get("vehicle"), dict):
         doc = doc["vehicle"]
     if not isinstance(doc, dict):
