@@ -38,6 +38,24 @@ TRUE_VALUES = {
 NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
 
 
+def assert_jacobian_matches_differences(model, ps, data, tol):
+    """The estimator's sensitivities against central differences, column by column.
+
+    The linear path's tolerance allows the knots' interpolation of the
+    forcing (about 1e-5); the nonlinear path's Jacobian is second order.
+    """
+    pred = predict(model, ps, data)
+    theta = ps.vector()
+    for i, n in enumerate(ps.free_names):
+        step = 1e-6 * max(1.0, abs(theta[i]))
+        d = np.zeros_like(theta)
+        d[i] = step
+        fd = (predict(model, ps, data, theta + d, False).y
+              - predict(model, ps, data, theta - d, False).y) / (2 * step)
+        err = np.abs(fd - pred.jac[:, :, i]).max() / (np.abs(fd).max() + 1e-300)
+        assert err < tol, (n, err)
+
+
 def test_every_registered_effect_has_test_values():
     assert set(TRUE_VALUES) == set(catalog.names())
 
@@ -77,17 +95,7 @@ def test_sensitivities_agree_with_finite_differences(name):
     ps = at_truth(model, true)
     if name in ("gyro_misalignment", "accel_misalignment", "gyro_scale", "accel_scale"):
         ps = ps.freed("Cyb")          # release a tie too: the Jacobian must follow it
-    pred = predict(model, ps, data)
-    theta = ps.vector()
-    tol = 2e-2 if not model.linear else 5e-5   # knots interpolate the forcing to ~1e-5
-    for i, n in enumerate(ps.free_names):
-        step = 1e-6 * max(1.0, abs(theta[i]))
-        d = np.zeros_like(theta)
-        d[i] = step
-        fd = (predict(model, ps, data, theta + d, False).y
-              - predict(model, ps, data, theta - d, False).y) / (2 * step)
-        err = np.abs(fd - pred.jac[:, :, i]).max() / (np.abs(fd).max() + 1e-300)
-        assert err < tol, (n, err)
+    assert_jacobian_matches_differences(model, ps, data, 5e-5 if model.linear else 2e-2)
 
 
 @pytest.mark.parametrize("name", catalog.names())
@@ -114,12 +122,4 @@ def test_sensitivities_agree_when_intervals_are_split():
                                                                 "gyro_delay": 0.0023}, duration=0.1)
     model = Model(("gyro_dynamics", "gyro_delay"))
     ps = at_truth(model, true)
-    pred = predict(model, ps, data)
-    theta = ps.vector()
-    for i, n in enumerate(ps.free_names):
-        step = 1e-6 * max(1.0, abs(theta[i]))
-        d = np.zeros_like(theta)
-        d[i] = step
-        fd = (predict(model, ps, data, theta + d, False).y
-              - predict(model, ps, data, theta - d, False).y) / (2 * step)
-        assert np.abs(fd - pred.jac[:, :, i]).max() < 1e-5 * np.abs(fd).max(), n
+    assert_jacobian_matches_differences(model, ps, data, 1e-5)
