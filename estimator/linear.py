@@ -23,7 +23,9 @@ import numpy as np
 
 from .effects.base import Context, Motion
 from .model import Model
-from .vehicle import GROUPS
+from .parameters import ParameterSet
+from .rigid_body import STATE_NAMES
+from .vehicle import GROUPS, FlightData
 
 _N_X = 4
 
@@ -295,3 +297,41 @@ def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):
             G[i] = P[0].real
             G[i + 1] = (P[0] @ A[0]).real / wn[0].real
     return Z0, G
+
+
+def directional_values(pset: ParameterSet, theta: np.ndarray, cols, shape_tail=(1, 1)):
+    """Parameter values with one complex-step direction per column in ``cols``.
+
+    Returns a dict ``name -> value``; free values are arrays of shape
+    ``(1 + len(cols),) + shape_tail``, direction 0 unperturbed.
+    """
+    D = 1 + len(cols)
+    th = np.repeat(np.asarray(theta, dtype=complex)[:, None], D, axis=1)
+    for d, c in enumerate(cols):
+        th[c, d + 1] += 1j * H_STEP
+    vals = pset.expand(th)
+    return {k: (np.reshape(v, (D,) + shape_tail) if np.ndim(v) else v) for k, v in vals.items()}
+
+
+def sample_context(data: FlightData) -> Context:
+    """Sample-time conditions, shaped ``(1, N, 1)``."""
+    return Context(data.vehicle, data.V[None, :, None], data.qbar[None, :, None],
+                   data.p[None, :, None])
+
+
+def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray:
+    """Upper bound of the spectral radius of each ``M[k]`` (1/s)."""
+    A = M[:, :4, :4]
+    A2 = A @ A
+    A4 = A2 @ A2
+    rho = np.abs(A4).sum(axis=1).max(axis=1) ** 0.25
+    for g in layout.dynamic_groups:
+        wn, zeta = model.dynamics(g).natural(p)
+        wn, zeta = float(np.real(np.ravel(wn)[0])), float(np.real(np.ravel(zeta)[0]))
+        rho = np.maximum(rho, wn * (zeta + np.sqrt(max(zeta * zeta - 1.0, 0.0))))
+    return rho
+
+
+def x0_of(vals, D):
+    """The initial state ``v0, w0, q0, r0`` of every direction, shape ``(D, 4)``."""
+    return np.stack([np.broadcast_to(np.reshape(vals[n], (-1,)), (D,)) for n in STATE_NAMES], axis=1)

@@ -27,7 +27,8 @@ import numpy as np
 from . import propagate
 from .errors import FitError
 from .effects.base import Context
-from .linear import Layout, LinearSystem, affine_maps, initial_state
+from .linear import (Layout, LinearSystem, affine_maps, directional_values, initial_state,
+                     sample_context, spectral_bound, x0_of)
 from .vehicle import FlightData
 
 MAX_ITERATIONS = 60
@@ -42,11 +43,9 @@ def _system(model, layout, vals, ctx, x_ref, eps):
 
 def trajectory(model, pset, data, theta, guess=None):
     """Converged augmented-state history ``Z`` (N, nz) and the output map about it."""
-    from .predict import contexts, directional_values, spectral_bound, x0_of
-
     layout = Layout.of(model)
     vals = directional_values(pset, theta, [])
-    ctx = contexts(data)
+    ctx = sample_context(data)
     h = np.diff(data.t)
     N = data.n
     lin_s = _system(model, layout, vals, ctx, None, 1.0)
@@ -99,18 +98,12 @@ def refinement(model, pset, data, theta) -> int:
     frequency; the grid is refined until that is resolved to 0.15 rad per
     step (the scheme's error falls as the square of the refinement).
     """
-    from .predict import directional_values, spectral_bound
     layout = Layout(dynamic_groups=(), slots={}, nz=5)   # vehicle block only
     vals = directional_values(pset, theta, [])
-    sys0 = _system(model, layout, vals, _contexts(data), None, 1.0)
+    sys0 = _system(model, layout, vals, sample_context(data), None, 1.0)
     rho = spectral_bound(model, layout, vals, sys0.M)
     worst = float(np.max(3.0 * rho[:-1] * np.diff(data.t)))
     return int(min(8, max(1, np.ceil(worst / 0.15))))
-
-
-def _contexts(data):
-    from .predict import contexts
-    return contexts(data)
 
 
 def refined(data, m: int):
@@ -141,11 +134,11 @@ def predict_nonlinear(model, pset, data, theta, jacobian, guess=None):
 
 def _outputs(model, pset, data, theta, z):
     """Outputs read off the converged trajectory (the maps about it are exact there)."""
-    from .predict import contexts, delayed_states, directional_values, spectral_bound
+    from .predict import delayed_states
     layout = Layout.of(model)
     vals = directional_values(pset, theta, [])
     eps = 1e-3 * max(1.0, float(np.max(np.abs(z[:, :4]))))
-    system = _system(model, layout, vals, contexts(data), z[:, :4], eps)
+    system = _system(model, layout, vals, sample_context(data), z[:, :4], eps)
     M = 0.5 * (system.M[:-1] + system.M[1:])
     rho = spectral_bound(model, layout, vals, M)
     zc, _ = delayed_states(model, system, vals, M, rho, z, None, np.array([], dtype=int), 0, data.t)

@@ -16,7 +16,8 @@ import numpy as np
 
 from . import propagate
 from .effects.base import Context
-from .linear import H_STEP, Layout, LinearSystem, affine_maps, initial_state
+from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_state,
+                     sample_context, spectral_bound, x0_of)
 from .model import Model
 from .parameters import ParameterSet
 from .rigid_body import STATE_NAMES
@@ -43,41 +44,8 @@ class Prediction:
     states: np.ndarray | None = None
 
 
-def directional_values(pset: ParameterSet, theta: np.ndarray, cols, shape_tail=(1, 1)):
-    """Parameter values with one complex-step direction per column in ``cols``.
-
-    Returns a dict ``name -> value``; free values are arrays of shape
-    ``(1 + len(cols),) + shape_tail``, direction 0 unperturbed.
-    """
-    D = 1 + len(cols)
-    th = np.repeat(np.asarray(theta, dtype=complex)[:, None], D, axis=1)
-    for d, c in enumerate(cols):
-        th[c, d + 1] += 1j * H_STEP
-    vals = pset.expand(th)
-    return {k: (np.reshape(v, (D,) + shape_tail) if np.ndim(v) else v) for k, v in vals.items()}
 
 
-def contexts(data: FlightData):
-    """Sample-time conditions, shaped ``(1, N, 1)``."""
-    return Context(data.vehicle, data.V[None, :, None], data.qbar[None, :, None],
-                   data.p[None, :, None])
-
-
-def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray:
-    """Upper bound of the spectral radius of each ``M[k]`` (1/s)."""
-    A = M[:, :4, :4]
-    A2 = A @ A
-    A4 = A2 @ A2
-    rho = np.abs(A4).sum(axis=1).max(axis=1) ** 0.25
-    for g in layout.dynamic_groups:
-        wn, zeta = model.dynamics(g).natural(p)
-        wn, zeta = float(np.real(np.ravel(wn)[0])), float(np.real(np.ravel(zeta)[0]))
-        rho = np.maximum(rho, wn * (zeta + np.sqrt(max(zeta * zeta - 1.0, 0.0))))
-    return rho
-
-
-def x0_of(vals, D):
-    return np.stack([np.broadcast_to(np.reshape(vals[n], (-1,)), (D,)) for n in STATE_NAMES], axis=1)
 
 
 def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
@@ -286,7 +254,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     P = len(names)
     other = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
     layout = Layout.of(model)
-    ctx_s = contexts(data)
+    ctx_s = sample_context(data)
     h = np.diff(data.t)
 
     cols = other if jacobian else np.array([], dtype=int)
