@@ -48,7 +48,8 @@ class Candidate:
     result : FitResult or None
         The refit (None if it failed; see ``error``).
     lr : float
-        Likelihood-ratio statistic against the current model.
+        Likelihood-ratio statistic against the current model (twice the drop
+        in the negative log-likelihood, :attr:`delta_cost`).
     dof : int
         Parameters the effect adds.
     p_value : float
@@ -73,6 +74,11 @@ class Candidate:
     error: str | None = None
 
     @property
+    def delta_cost(self) -> float:
+        """Drop in the negative log-likelihood (the ML cost) from adding the effect."""
+        return 0.5 * self.lr
+
+    @property
     def parameters(self) -> dict:
         if self.result is None:
             return {}
@@ -90,6 +96,7 @@ class Candidate:
             "effect": self.effect,
             "significant": self.significant,
             "delta_bic": self.delta_bic,
+            "delta_cost": self.delta_cost,
             "lr": self.lr,
             "dof": self.dof,
             "p_value": self.p_value,
