@@ -6,11 +6,16 @@ enter nonlinearly, placed relative to the vehicle's fast mode), and scored
 by maximum likelihood with the noise variances estimated per channel::
 
     -2 log L = N sum_c log R_c + const
-    LR       = N sum_c log(R_c,before / R_c,after)          ~ chi2(k) if the effect is absent
-    dBIC     = -LR + k log(4 N)
+    LR       = sum_c N_eff,c log(R_c,before / R_c,after)    ~ chi2(k) if the effect is absent
+    dBIC     = -LR + k log(sum_c N_eff,c)
 
-Candidates are ranked by ``dBIC`` (best first); one is significant when
-``dBIC < -10`` (very strong evidence, Kass and Raftery 1995).  Two
+with ``N`` counted per channel as the independent samples of the residuals
+after adding the effect (``N_eff``: about ``N`` for white residuals, far
+fewer when vibration or turbulence colours them, which would otherwise make
+every candidate look significant).  Candidates are ranked by ``dBIC`` (best
+first); one is significant when ``dBIC < -10`` (very strong evidence, Kass
+and Raftery 1995), it converged, none of its parameters ended at a physical
+bound and the data identify at least one of them.  Two
 significant candidates are equivalent when their fitted predictions explain
 the measurements equally well: their likelihood-ratio statistics differ by
 less than 10, whatever their number of parameters.  Nothing here knows which
@@ -59,6 +64,10 @@ class Candidate:
         Candidates whose predictions the data cannot tell apart from this one's.
     unidentified : tuple of str
         Parameters of the refit the data do not determine.
+    at_bound : tuple of str
+        Parameters of the effect that ended at a physical bound.
+    n_eff : tuple of float
+        Independent residual samples per channel after adding the effect.
     error : str or None
     """
 
@@ -71,6 +80,8 @@ class Candidate:
     significant: bool
     equivalent_to: tuple[str, ...] = ()
     unidentified: tuple[str, ...] = ()
+    at_bound: tuple[str, ...] = ()
+    n_eff: tuple[float, ...] = ()
     error: str | None = None
 
     @property
@@ -104,25 +115,23 @@ class Candidate:
             "rms_after": self.rms_after,
             "equivalent_to": list(self.equivalent_to),
             "unidentified": list(self.unidentified),
+            "at_bound": list(self.at_bound),
+            "n_eff": list(self.n_eff),
             "converged": None if self.result is None else self.result.converged,
             "error": self.error,
         }
 
 
-def log_likelihood(result: FitResult) -> float:
-    """Concentrated Gaussian log-likelihood (per-channel variances at their ML values)."""
-    n = result.samples
-    R = np.array([max(s.rms, 1e-300) ** 2 for s in result.channels.values()])
-    return float(-0.5 * n * np.sum(np.log(R)) - 0.5 * n * len(R) * (1 + math.log(2 * math.pi)))
-
-
 def unidentified(result: FitResult, names=None) -> tuple[str, ...]:
     """Free parameters the data do not determine.
 
-    A parameter is not identified when it is correlated with another beyond
-    0.995, or when its standard deviation is as large as its value and as
-    large as a hundredth of its physical range (so that a value well
-    determined to be near zero is not flagged).
+    A parameter is not identified when its standard deviation is as large as
+    its value and as large as a hundredth of its physical range (so that a
+    value well determined to be near zero is not flagged), or when it is
+    correlated with another beyond 0.999 and its standard deviation exceeds a
+    tenth of its value: a scale factor hides in the lift slope (correlation
+    0.9998, sigma a third of the value), while a lever arm correlated as
+    strongly is still determined to 1%.
     """
     names = result.free_names if names is None else names
     corr = result.correlation
@@ -136,7 +145,7 @@ def unidentified(result: FitResult, names=None) -> tuple[str, ...]:
         lo, hi = result.parameters[n].declaration.bounds
         span = hi - lo
         others = [abs(corr[i, j]) for j in range(len(free)) if j != i]
-        if s is None or not np.isfinite(s) or (others and max(others) > 0.995) \
+        if s is None or not np.isfinite(s) or (others and max(others) > 0.999 and s > 0.1 * abs(v)) \
                 or (s >= abs(v) and s >= 0.01 * span):
             out.append(n)
     return tuple(out)
@@ -164,8 +173,8 @@ def _starts(effect, fast_omega: float, lag_deg: float | None):
                 for k in ratios]
     if cls.stage == Stage.DELAY:
         hi = cls.parameters[0].bounds[1]
-        taus = [0.05 / fast_omega] if lag is None else [min(lag / fast_omega, 0.9 * hi), 0.05 / fast_omega]
-        return [{cls.tau: t} for t in taus]
+        taus = [0.05 / fast_omega] if lag is None else [lag / fast_omega, 0.05 / fast_omega]
+        return [{cls.tau: float(min(t, 0.9 * hi))} for t in taus]
     return [{}]
 
 
@@ -182,8 +191,8 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     starts = _starts(effect, fast_omega, lag_deg)
     best = None
     for values in starts:
-        p = params.with_values(values) if values else params
         try:
+            p = params.with_values(values) if values else params
             r = _solve(bigger, data, p, None, 1, 25 if len(starts) > 1 else 100, [], tol=1e-7,
                        sigma=sigma)
         except SpinfitError:
@@ -213,25 +222,54 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
         at the fast mode, to start dynamics and delays from.
     """
     effects = [e for e in (effects or catalog.names()) if e not in model.effects]
-    ll0 = log_likelihood(base)
-    n_obs = 4 * base.samples
     out = []
     for e in effects:
-        k = len(catalog.REGISTRY[e].parameters)
+        cls = catalog.REGISTRY[e]
+        k = len(cls.parameters)
         try:
-            group = catalog.REGISTRY[e].group
-            r = try_effect(model, data, base, e, fast_omega, (lags or {}).get(group))
+            r = try_effect(model, data, base, e, fast_omega, (lags or {}).get(cls.group))
         except SpinfitError as exc:
             out.append(Candidate(e, None, 0.0, k, 1.0, float("inf"), False, error=str(exc)))
             continue
-        lr = max(0.0, 2.0 * (log_likelihood(r) - ll0))
-        dbic = -lr + k * math.log(n_obs)
-        bad = unidentified(r, [p.name for p in catalog.REGISTRY[e].parameters])
-        sig = bool(dbic < SIGNIFICANT_BIC and r.converged)
+        n_eff = effective_samples(r)
+        lr = likelihood_ratio(base, r, n_eff)
+        dbic = -lr + k * math.log(max(n_eff.sum(), 2.0))
+        names = [p.name for p in cls.parameters]
+        bad = unidentified(r, names)
+        at_bound = [n for n in names if _at_bound(r, n)]
+        sig = bool(dbic < SIGNIFICANT_BIC and r.converged and not at_bound and len(bad) < len(names))
         out.append(Candidate(e, r, lr, k, float(stats.chi2.sf(lr, k)), dbic, sig,
-                             unidentified=bad))
+                             unidentified=bad, at_bound=tuple(at_bound),
+                             n_eff=tuple(float(v) for v in n_eff)))
     out.sort(key=lambda c: (c.delta_bic, c.dof))
     return _with_equivalence(out)
+
+
+def effective_samples(result: FitResult) -> np.ndarray:
+    """Per channel, the independent samples in the residuals of ``result``.
+
+    ``N / (1 + 2 sum_k rho_k)`` over the lags where the residual
+    autocorrelation is positive and not yet negligible: about ``N`` for white
+    residuals, far fewer for vibration or turbulence.
+    """
+    from .residuals import _effective_samples
+    e = result.residuals
+    return np.array([_effective_samples(e[:, c]) for c in range(e.shape[1])])
+
+
+def likelihood_ratio(base: FitResult, bigger: FitResult, n_eff: np.ndarray) -> float:
+    """``sum_c N_eff,c log(R_c,base / R_c,bigger)``: the LR statistic, each channel
+    counted by its independent samples, so coloured residuals do not inflate it."""
+    r0 = np.array([max(c.rms, 1e-300) ** 2 for c in base.channels.values()])
+    r1 = np.array([max(c.rms, 1e-300) ** 2 for c in bigger.channels.values()])
+    return max(0.0, float(np.sum(n_eff * np.log(r0 / r1))))
+
+
+def _at_bound(result: FitResult, name: str) -> bool:
+    lo, hi = result.parameters[name].declaration.bounds
+    v = result.value(name)
+    span = (hi - lo) if np.isfinite(hi - lo) else max(abs(v), 1.0)
+    return bool(v - lo < 1e-6 * span or hi - v < 1e-6 * span)
 
 
 def _with_equivalence(cands: list[Candidate]) -> tuple[Candidate, ...]:

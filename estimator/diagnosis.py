@@ -111,6 +111,7 @@ class Diagnosis:
                 pars = ", ".join(f"{k}={v:.4g}±{s:.2g}" for k, (v, s) in c.parameters.items())
                 eq = f"  ~ equivalent to {', '.join(c.equivalent_to)}" if c.equivalent_to else ""
                 unid = f"  (not identified: {', '.join(c.unidentified)})" if c.unidentified else ""
+                unid += f"  (at a bound: {', '.join(c.at_bound)})" if c.at_bound else ""
                 lines.append(f"{c.effect:<20}{c.delta_bic:>11.1f}{'yes' if c.significant else 'no':>9}  "
                              f"{rms:<34}{pars}{eq}{unid}")
         lines += ["", self.summary]
@@ -249,7 +250,7 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
             lags[g] = pg[0]
     cands = rank(model, data, result, fast, effects=candidates, lags=lags)
     unid = unidentified(result)
-    evidence = _evidence(analysis, at_floor)
+    evidence = [f"the fit itself warns: {w}" for w in result.warnings] + _evidence(analysis, at_floor)
     conclusion, adequate = _conclusion(cands, at_floor, unid)
     summary = "; ".join(evidence + [conclusion]) if evidence else conclusion
     summary = summary[0].upper() + summary[1:]

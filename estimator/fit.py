@@ -17,7 +17,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .effects.base import Stage
-from .errors import FitError, ParameterError
+from .errors import FitError, ParameterError, SpinfitError
 from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
@@ -96,11 +96,64 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         if ideal.effects != model.effects and lag_free:
             first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
                            max_evaluations, [], tol=1e-6)
-            start = {k: v for k, v in first.parameters.values().items()
-                     if k in params and params[k].tie is None and params[k].free and k not in keep}
-            params = params.with_values(_clip(params, start))
+            if degenerate(first, data):
+                first = _better(first, _from_frequency(ideal, data, parameters_for(ideal, params),
+                                                       weights, max_evaluations, keep))
+            params = params.with_values(_clip(params, _movable(params, first, keep)))
     result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings)
+    if guess and degenerate(result, data):
+        retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
+        result = _better(result, retry)
+    reasons = degenerate(result, data)
+    if reasons:
+        result = replace(result, warnings=result.warnings + (
+            "degenerate fit (" + "; ".join(reasons) + "): give starting values with --guess",))
     return _timed(result, time.perf_counter() - t0)
+
+
+def degenerate(result: FitResult, data: FlightData) -> list[str]:
+    """Why a fit has collapsed onto a meaningless solution, if it has.
+
+    A lateral velocity beyond half the speed (an angle of attack beyond
+    30 degrees for a small-angle model), or a static stability and lift
+    slope that both vanished.
+    """
+    out = []
+    V = float(np.median(data.V))
+    for n in ("v0", "w0"):
+        if n in result.free_names and abs(result.value(n)) > 0.5 * V:
+            out.append(f"{n} = {result.value(n):.3g} m/s against V = {V:.3g} m/s")
+    if all(n in result.free_names for n in ("Cma", "Cza")) and \
+            abs(result.value("Cma")) < 1e-3 and abs(result.value("Cza")) < 1e-3:
+        out.append("Cma and Cza both vanished")
+    return out
+
+
+def _movable(params: ParameterSet, result: FitResult, keep) -> dict:
+    return {k: v for k, v in result.parameters.values().items()
+            if k in params and params[k].tie is None and params[k].free and k not in keep}
+
+
+def _better(a: FitResult, b: FitResult | None) -> FitResult:
+    """The fit with the higher likelihood (the lower sum of log residual variances)."""
+    if b is None:
+        return a
+    score = lambda r: sum(np.log(max(c.rms, 1e-300)) for c in r.channels.values())
+    return b if (score(b) < score(a) or not a.converged) and b.converged else a
+
+
+def _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes=2):
+    """A fit started from the rates' dominant frequency, with the state at rest."""
+    from .start import frequency_guess
+    guess = {k: v for k, v in frequency_guess(data, params).items()
+             if k in params.free_names and k not in keep}
+    if "Cma" not in guess:
+        return None
+    try:
+        return _solve(model, data, params.with_values(_clip(params, guess)), weights, max_passes,
+                      max_evaluations, [])
+    except SpinfitError:
+        return None
 
 
 def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw) -> FitResult:
@@ -204,8 +257,9 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
 
         try:
-            res = least_squares(fun, x, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
-                                ftol=tol, xtol=tol, gtol=tol, max_nfev=max_evaluations)
+            with np.errstate(over="ignore", invalid="ignore"):   # a rejected trial step may overflow
+                res = least_squares(fun, x, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
+                                    ftol=tol, xtol=tol, gtol=tol, max_nfev=max_evaluations)
         except ValueError as exc:
             raise FitError(f"the model cannot be evaluated at the starting values ({exc}); "
                            "give better guesses with --guess") from None

@@ -328,7 +328,8 @@ def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray
     for g in layout.dynamic_groups:
         wn, zeta = model.dynamics(g).natural(p)
         wn, zeta = float(np.real(np.ravel(wn)[0])), float(np.real(np.ravel(zeta)[0]))
-        rho = np.maximum(rho, wn * (zeta + np.sqrt(max(zeta * zeta - 1.0, 0.0))))
+        # |lambda| = wn when underdamped, wn (zeta + sqrt(zeta^2 - 1)) when overdamped
+        rho = np.maximum(rho, wn * max(1.0, zeta + np.sqrt(max(zeta * zeta - 1.0, 0.0))))
     return rho
 
 

@@ -126,6 +126,39 @@ def initial_state(data: FlightData, params: ParameterSet) -> dict[str, float]:
     return {"v0": float(v), "w0": float(w), "q0": float(q), "r0": float(r)}
 
 
+def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:
+    """``Cma`` from the dominant oscillation of the rates, and a state at rest.
+
+    In body axes rolling at ``p`` the complex rate ``q + i r`` oscillates at
+    ``f_body``; the vehicle's own (non-rolling) frequency is
+    ``f = |f_body + p / 2 pi|``, and for a slender vehicle (``Ix << I``)
+    ``qbar S d Cma / I = -(2 pi f)^2``.  Robust where the differentiated
+    rates are swamped by vibration (equation error then fails).
+    """
+    xi = data.y[:, 0] + 1j * data.y[:, 1]
+    xi = xi - xi.mean()
+    n = xi.size
+    if n < 16:
+        return {}
+    dt = float(np.median(np.diff(data.t)))
+    spec = np.abs(np.fft.fft(xi * np.hanning(n))) ** 2
+    f = np.fft.fftfreq(n, dt)
+    spec[0] = 0.0
+    f_body = f[int(np.argmax(spec))]
+    p = float(np.median(data.p))
+    f_nr = abs(f_body + p / (2 * np.pi))
+    if f_nr <= 1.0 / (n * dt):
+        return {}
+    veh = data.vehicle
+    qSd = float(np.median(data.qbar)) * veh.ref_area * veh.diameter
+    out = {"v0": 0.0, "w0": 0.0, "q0": float(data.y[0, 0]), "r0": float(data.y[0, 1])}
+    cma = -((2 * np.pi * f_nr) ** 2) * veh.inertia_lateral / qSd
+    lo, hi = params["Cma"].declaration.bounds if "Cma" in params else (-np.inf, np.inf)
+    if lo < cma < hi:
+        out["Cma"] = float(cma)
+    return out
+
+
 def starting_values(model: Model, data: FlightData, params: ParameterSet,
                     keep=()) -> ParameterSet:
     """Fill the free parameters not named in ``keep`` with data-based guesses.

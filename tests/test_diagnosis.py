@@ -202,3 +202,12 @@ def test_cli_diagnose_json_and_auto(tmp_path):
         assert np.sqrt(np.mean(resid ** 2)) == pytest.approx(step["rms"]["q"], rel=1e-6)
     assert f"/steps/2/az/model" in series and "/channels/az/measured" in series
     assert run("diagnose", tmp_path / "s.mcap", "--auto", "--max-steps", "0").returncode == 1
+
+
+def test_delay_starts_stay_inside_their_bounds_for_a_slow_mode():
+    from estimator.candidates import _starts
+    for effect in ("gyro_delay", "accel_delay"):
+        hi = catalog.REGISTRY[effect].parameters[0].bounds[1]
+        for lag in (None, -30.0):
+            for start in _starts(effect, 0.2, lag):        # a 0.03 Hz fast mode
+                assert all(0 <= v <= hi for v in start.values())

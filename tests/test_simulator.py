@@ -101,3 +101,14 @@ def test_noise_has_the_requested_standard_deviation():
     assert sd == pytest.approx([0.01, 0.02, 0.1, 0.3], rel=0.06)
     _, again, _ = simulated((), {}, duration=1.0, noise=noise, seed=3)
     assert np.array_equal(sim.y, again.y)          # a seed reproduces the flight
+
+
+def test_an_underdamped_instrument_faster_than_the_sampling_agrees():
+    # |lambda| = wn for zeta < 1: the intervals must be split by wn h, not zeta wn h
+    flight = FlightHistory.constant(600.0, 160e3, 60.0)
+    params = {"gyro_wn": 2000.0, "gyro_zeta": 0.05}
+    data, sim, true = simulated(("gyro_dynamics",), params, flight=flight, duration=0.3, rate=100.0)
+    model = Model(("gyro_dynamics",))
+    y = predict(model, at_truth(model, true), data, jacobian=False).y
+    assert np.all(np.isfinite(y))
+    assert np.abs(y - sim.y_clean).max() < 1e-7 * np.abs(sim.y_clean).max()
