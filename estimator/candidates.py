@@ -26,6 +26,7 @@ prediction achieves.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -205,8 +206,11 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
                   tol=1e-7, sigma=[c.sigma for c in best.channels.values()])
 
 
+NOT_TRIED = "not tried: the time budget ran out"
+
+
 def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
-         effects=None, lags: dict | None = None) -> tuple[Candidate, ...]:
+         effects=None, lags: dict | None = None, deadline: float | None = None) -> tuple[Candidate, ...]:
     """Every candidate effect, best first (lowest dBIC).
 
     Parameters
@@ -220,12 +224,20 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
     lags : dict, optional
         Instrument group -> phase (deg) of its measurements against the model
         at the fast mode, to start dynamics and delays from.
+    deadline : float, optional
+        ``time.monotonic()`` after which no further candidate is fitted; those
+        left are reported with the error :data:`NOT_TRIED`.  The linear
+        effects, whose fits are fast, are tried first.
     """
     effects = [e for e in (effects or catalog.names()) if e not in model.effects]
+    effects.sort(key=lambda e: not catalog.REGISTRY[e].linear)
     out = []
     for e in effects:
         cls = catalog.REGISTRY[e]
         k = len(cls.parameters)
+        if deadline is not None and time.monotonic() > deadline:
+            out.append(Candidate(e, None, 0.0, k, 1.0, float("inf"), False, error=NOT_TRIED))
+            continue
         try:
             r = try_effect(model, data, base, e, fast_omega, (lags or {}).get(cls.group))
         except SpinfitError as exc:

@@ -9,12 +9,13 @@ is adequate: residuals at the noise floor and no candidate significant.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import effects as catalog
-from .candidates import Candidate, rank, unidentified
+from .candidates import NOT_TRIED, Candidate, rank, unidentified
 from .fit import fit, refit
 from .model import Model
 from .parameters import ParameterSet
@@ -189,6 +190,16 @@ def _evidence(analysis: ResidualAnalysis, at_floor: dict) -> list[str]:
 
 
 def _conclusion(cands, at_floor, unid) -> tuple[str, bool]:
+    text, adequate = _verdict(cands, at_floor, unid)
+    untried = [c.effect for c in cands if c.error == NOT_TRIED]
+    if untried:   # a verdict on part of the catalog is not a verdict on the model
+        text = text.rstrip(".") + (f"; the time budget ran out before {', '.join(untried)} "
+                                   "could be tried")
+        adequate = False
+    return text, adequate
+
+
+def _verdict(cands, at_floor, unid) -> tuple[str, bool]:
     sig = [c for c in cands if c.significant]
     floor_ok = all(at_floor.values())
     if not sig:
@@ -221,7 +232,8 @@ def _conclusion(cands, at_floor, unid) -> tuple[str, bool]:
 
 
 def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None, *,
-             result: FitResult | None = None, keep=(), candidates=None) -> Diagnosis:
+             result: FitResult | None = None, keep=(), candidates=None,
+             deadline: float | None = None) -> Diagnosis:
     """Diagnose ``model`` on ``data``.
 
     Parameters
@@ -236,6 +248,10 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
         Parameters whose given values the fit must not replace by guesses.
     candidates : iterable of str, optional
         Effects to try (default: every catalog effect not in the model).
+    deadline : float, optional
+        ``time.monotonic()`` after which no further candidate is fitted (see
+        :func:`estimator.candidates.rank`); the diagnosis then names those
+        left untried and does not call the model adequate.
     """
     result = result or fit(model, data, params, keep=keep)
     floor = noise_floor(data.y)
@@ -248,7 +264,7 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
         pg = _group_gain(analysis, g, "fast") if analysis.modes else None
         if pg is not None:
             lags[g] = pg[0]
-    cands = rank(model, data, result, fast, effects=candidates, lags=lags)
+    cands = rank(model, data, result, fast, effects=candidates, lags=lags, deadline=deadline)
     unid = unidentified(result)
     evidence = [f"the fit itself warns: {w}" for w in result.warnings] + _evidence(analysis, at_floor)
     conclusion, adequate = _conclusion(cands, at_floor, unid)
@@ -268,16 +284,18 @@ class AutoStep:
     added: str | None
     equivalent_to: tuple[str, ...]
     diagnosis: Diagnosis
+    stopped: str | None = None
 
     def to_dict(self) -> dict:
         return {"effects": list(self.effects), "rms": self.rms, "added": self.added,
                 "equivalent_to": list(self.equivalent_to), "adequate": self.diagnosis.adequate,
+                "stopped": self.stopped,
                 "noise_floor": {c: ch.noise_floor for c, ch in self.diagnosis.analysis.channels.items()},
                 "summary": self.diagnosis.summary}
 
 
 def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, keep=(),
-         max_steps: int = 6, on_step=None) -> tuple[AutoStep, ...]:
+         max_steps: int = 6, on_step=None, budget: float | None = None) -> tuple[AutoStep, ...]:
     """Add the best significant effect and refit, until the model is adequate.
 
     Between equivalent explanations the one with fewer parameters (then the
@@ -285,22 +303,38 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, 
 
     Parameters
     ----------
+    max_steps : int
+        Most effects to add.
     on_step : callable, optional
         Called with each :class:`AutoStep` as soon as it is known.
+    budget : float, optional
+        Seconds of wall time.  Once spent, the candidates not yet fitted are
+        left untried and the run stops at that step without adding anything
+        on a partial ranking; the last step's ``stopped`` says why.  (A
+        nonlinear model makes every candidate a numerically integrated fit,
+        minutes per step on a long window.)
     """
+    deadline = None if budget is None else time.monotonic() + budget
     result = fit(model, data, params, keep=keep)
     steps = []
     added, equivalents = None, ()
     order = {n: i for i, n in enumerate(catalog.names())}
     for _ in range(max_steps + 1):
-        d = diagnose(model, data, result=result)
+        d = diagnose(model, data, result=result, deadline=deadline)
+        untried = [c.effect for c in d.candidates if c.error == NOT_TRIED]
+        stopped = None
+        if untried:
+            stopped = (f"the time budget of {budget:g} s ran out before {len(untried)} of "
+                       f"{len(d.candidates)} candidates were tried")
+        elif not d.adequate and d.best is not None and len(steps) >= max_steps:
+            stopped = f"the limit of {max_steps} added effects was reached"
         step = AutoStep(model.effects, {c: s.rms for c, s in result.channels.items()}, added,
-                        equivalents, d)
+                        equivalents, d, stopped)
         steps.append(step)
         if on_step is not None:
             on_step(step)
         best = d.best
-        if d.adequate or best is None or len(steps) > max_steps:
+        if d.adequate or best is None or stopped:
             break
         group = [best] + [c for c in d.candidates if c.effect in best.equivalent_to and c.result is not None]
         chosen = min(group, key=lambda c: (c.dof, order[c.effect]))

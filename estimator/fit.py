@@ -101,14 +101,42 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
                                                        weights, max_evaluations, keep))
             params = params.with_values(_clip(params, _movable(params, first, keep)))
     result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings)
-    if guess and degenerate(result, data):
+    if guess and (degenerate(result, data) or missed_oscillation(result, data)):
         retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
         result = _better(result, retry)
     reasons = degenerate(result, data)
     if reasons:
         result = replace(result, warnings=result.warnings + (
             "degenerate fit (" + "; ".join(reasons) + "): give starting values with --guess",))
+    missed = missed_oscillation(result, data)
+    if missed:
+        result = replace(result, warnings=result.warnings + (missed,))
     return _timed(result, time.perf_counter() - t0)
+
+
+def missed_oscillation(result: FitResult, data: FlightData) -> str | None:
+    """Whether the fitted vehicle has no mode at the rates' dominant oscillation.
+
+    The strongest peak of the measured ``q + i r`` spectrum (body axes)
+    should be one of the model's two body-axis modes: within 30 % of its
+    frequency, or one spectral bin for short windows.  When it is not, the
+    fit has settled on another minimum (a vanished or unstable stiffness),
+    or the data are dominated by something that is no rigid-body mode.
+    """
+    from .residuals import modes
+    from .start import dominant_frequency
+    f = dominant_frequency(data)
+    if f is None or f == 0.0:
+        return None
+    omega = abs(2 * np.pi * f)
+    resolution = 2 * np.pi / (data.t[-1] - data.t[0])
+    found = modes(result.model, result.parameters, data)
+    if any(abs(omega - m.omega) <= max(0.3 * m.omega, resolution) for m in found):
+        return None
+    have = ", ".join(f"{m.hz:.2f}" for m in found) or "none"
+    return (f"no mode of the fitted vehicle (body axes: {have} Hz) is at the measured rates' "
+            f"dominant oscillation ({abs(f):.2f} Hz): another minimum, or the rates are dominated "
+            "by something else (vibration?); try --guess Cma=...")
 
 
 def degenerate(result: FitResult, data: FlightData) -> list[str]:

@@ -126,6 +126,23 @@ def initial_state(data: FlightData, params: ParameterSet) -> dict[str, float]:
     return {"v0": float(v), "w0": float(w), "q0": float(q), "r0": float(r)}
 
 
+def dominant_frequency(data: FlightData) -> float | None:
+    """Signed frequency (Hz) of the strongest oscillation of ``q + i r`` in body axes.
+
+    The peak of the Hann-windowed spectrum of the mean-removed complex rate;
+    None for fewer than 16 samples.
+    """
+    xi = data.y[:, 0] + 1j * data.y[:, 1]
+    xi = xi - xi.mean()
+    n = xi.size
+    if n < 16:
+        return None
+    dt = float(np.median(np.diff(data.t)))
+    spec = np.abs(np.fft.fft(xi * np.hanning(n))) ** 2
+    spec[0] = 0.0
+    return float(np.fft.fftfreq(n, dt)[int(np.argmax(spec))])
+
+
 def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:
     """``Cma`` from the dominant oscillation of the rates, and a state at rest.
 
@@ -135,19 +152,12 @@ def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:
     ``qbar S d Cma / I = -(2 pi f)^2``.  Robust where the differentiated
     rates are swamped by vibration (equation error then fails).
     """
-    xi = data.y[:, 0] + 1j * data.y[:, 1]
-    xi = xi - xi.mean()
-    n = xi.size
-    if n < 16:
+    f_body = dominant_frequency(data)
+    if f_body is None:
         return {}
-    dt = float(np.median(np.diff(data.t)))
-    spec = np.abs(np.fft.fft(xi * np.hanning(n))) ** 2
-    f = np.fft.fftfreq(n, dt)
-    spec[0] = 0.0
-    f_body = f[int(np.argmax(spec))]
     p = float(np.median(data.p))
     f_nr = abs(f_body + p / (2 * np.pi))
-    if f_nr <= 1.0 / (n * dt):
+    if f_nr <= 1.0 / (data.n * float(np.median(np.diff(data.t)))):
         return {}
     veh = data.vehicle
     qSd = float(np.median(data.qbar)) * veh.ref_area * veh.diameter

@@ -148,7 +148,7 @@ def test_auto_finds_two_hidden_effects_one_after_the_other():
     assert np.all(rms[-1] < 1.1 * SIGMA)
     assert rms[0].sum() / SIGMA.sum() > rms[1].sum() / SIGMA.sum() > rms[2].sum() / SIGMA.sum()
     final = steps[-1].diagnosis
-    assert final.adequate
+    assert final.adequate and steps[-1].stopped is None
     for k, v in {**values, **truth}.items():
         assert abs(final.result.value(k) - v) < 3.5 * final.result.sigma(k), k
 
@@ -202,6 +202,16 @@ def test_cli_diagnose_json_and_auto(tmp_path):
         assert np.sqrt(np.mean(resid ** 2)) == pytest.approx(step["rms"]["q"], rel=1e-6)
     assert f"/steps/2/az/model" in series and "/channels/az/measured" in series
     assert run("diagnose", tmp_path / "s.mcap", "--auto", "--max-steps", "0").returncode == 1
+    # a time budget: spent before the first candidate, so the run stops at the start, adds nothing
+    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--budget", "1e-6", "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert [s["added"] for s in doc["steps"]] == [None] and doc["adequate"] is False
+    assert "time budget" in doc["stopped"] and "time budget" in doc["steps"][0]["stopped"]
+    assert all(c["error"].startswith("not tried") for c in doc["final"]["candidates"])
+    for bad in (("--budget", "5"), ("--auto", "--budget", "0")):
+        p = run("diagnose", tmp_path / "s.mcap", *bad)
+        assert p.returncode != 0 and len(p.stderr.strip().splitlines()) == 1 and "--budget" in p.stderr
 
 
 def test_delay_starts_stay_inside_their_bounds_for_a_slow_mode():

@@ -18,6 +18,9 @@ def add_arguments(p):
     p.add_argument("--auto", action="store_true",
                    help="add the best significant effect and refit, until the model is adequate")
     p.add_argument("--max-steps", type=int, default=6, help="with --auto: most effects to add (default 6)")
+    p.add_argument("--budget", type=float, metavar="SECONDS",
+                   help="with --auto: stop once this much wall time is spent (candidates not yet "
+                        "fitted are named as untried, nothing is added on a partial ranking)")
     p.add_argument("--rrd", metavar="PATH.rrd",
                    help="with --auto: write measured, model and residual of every step to a Rerun file")
 
@@ -35,6 +38,10 @@ def run(args) -> int:
     from estimator.errors import ParameterError
     if args.max_steps < 1:
         raise ParameterError("--max-steps must be at least 1")
+    if args.budget is not None and not (args.budget > 0):
+        raise ParameterError("--budget must be a positive number of seconds")
+    if args.budget is not None and not args.auto:
+        raise ParameterError("--budget limits --auto; add --auto")
     if args.rrd and not args.auto:
         raise ParameterError("--rrd records the steps of --auto; add --auto")
     rec, s, data = load(args)
@@ -52,16 +59,20 @@ def run(args) -> int:
     shown: list = []
     if not quiet:
         print(f"{'':<47} residual RMS (x noise floor) per channel", file=sys.stdout)
-    steps = auto(s.model, data, s.params, keep=s.keep, max_steps=args.max_steps, on_step=show)
+    steps = auto(s.model, data, s.params, keep=s.keep, max_steps=args.max_steps, on_step=show,
+                 budget=args.budget)
     if args.rrd:
         from ..rerun_steps import write_steps
         write_steps(args.rrd, data, steps)
         if not quiet:
             print(f"Rerun recording of the steps: {args.rrd}")
     final = steps[-1].diagnosis
+    if steps[-1].stopped and not quiet:
+        print(f"stopped: {steps[-1].stopped}")
     if args.json:
         print(json.dumps({"steps": [st.to_dict() for st in steps], "adequate": final.adequate,
-                          "effects": list(final.result.model.effects), "final": final.to_dict()}))
+                          "effects": list(final.result.model.effects), "stopped": steps[-1].stopped,
+                          "final": final.to_dict()}))
     else:
         print()
         print(final.report())

@@ -6,7 +6,9 @@ window first when the model has changed since it was fitted), with
 effect is missing" step, live; ``POST /model/effects`` is the "add it" step.
 """
 
-from fastapi import APIRouter, Depends, HTTPException
+import time
+
+from fastapi import APIRouter, Depends, HTTPException, Query
 from pydantic import BaseModel, ConfigDict
 
 from estimator.diagnosis import diagnose
@@ -60,18 +62,23 @@ class DiagnosisAnswer(BaseModel):
 
 @router.get("/diagnosis", response_model=DiagnosisAnswer, responses={409: {"model": Problem}},
             summary="Where the current model fails on the newest window, and which effect explains it")
-def get_diagnosis(pipeline: Pipeline = Depends(get_pipeline)) -> dict:
+def get_diagnosis(pipeline: Pipeline = Depends(get_pipeline),
+                  budget: float | None = Query(None, gt=0, description=(
+                      "seconds of wall time for the candidate refits; candidates not fitted by "
+                      "then are listed with the error 'not tried: ...' and the model is not "
+                      "called adequate"))) -> dict:
     recent = pipeline.worker.recent()
     if not recent:
         raise HTTPException(409, "no window fitted yet: nothing to diagnose")
     latest = recent[-1]
     model, _, _ = pipeline.worker.model_state()
+    deadline = None if budget is None else time.monotonic() + budget
     try:
         result = latest.fit
         refitted = result.model.effects != model.effects
         if refitted:
             result = fit(model, latest.data, parameters_for(model, result.parameters))
-        answer = diagnose(model, latest.data, result=result)
+        answer = diagnose(model, latest.data, result=result, deadline=deadline)
     except SpinfitError as exc:
         raise HTTPException(409, f"diagnosis failed: {exc}") from None
     out = finite(answer.to_dict())
