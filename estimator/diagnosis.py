@@ -140,8 +140,19 @@ def _fmt(v: float, s: float | None, unit: str) -> str:
     return f"{v:.4g} ± {s:.2g}{unit}" if s is not None else f"{v:.4g}{unit}"
 
 
-def _evidence(analysis: ResidualAnalysis, at_floor: dict) -> list[str]:
+def _evidence(analysis: ResidualAnalysis, at_floor: dict, span: float) -> list[str]:
+    """One sentence per finding; ``span`` (s) is the window's length.
+
+    A mode that completes less than one cycle in the window gives no phase
+    or amplitude evidence (its "lag" would be a fit to a fraction of a cycle).
+    """
     out = []
+    cycling = [m for m in analysis.modes if m.omega * span >= 2 * np.pi]
+    slow = [m for m in analysis.modes if m not in cycling]
+    if slow:
+        out.append("the model's " + " and ".join(f"{m.name} mode ({m.hz:.2f} Hz)" for m in slow)
+                   + (" completes" if len(slow) == 1 else " complete")
+                   + " less than one cycle in the window: no phase evidence there")
     high = [c for c in CHANNELS if not at_floor[c]]
     if high:
         out.append("residuals above the noise floor on " + ", ".join(
@@ -152,7 +163,7 @@ def _evidence(analysis: ResidualAnalysis, at_floor: dict) -> list[str]:
         if all(at_floor[CHANNELS[c]] for c in GROUPS[g]):
             continue
         parts = []
-        for m in analysis.modes:
+        for m in cycling:
             pg = _group_gain(analysis, g, m.name)
             if pg is None:
                 continue
@@ -266,7 +277,8 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
             lags[g] = pg[0]
     cands = rank(model, data, result, fast, effects=candidates, lags=lags, deadline=deadline)
     unid = unidentified(result)
-    evidence = [f"the fit itself warns: {w}" for w in result.warnings] + _evidence(analysis, at_floor)
+    warned = [f"the fit itself warns: {'; '.join(result.warnings)}"] if result.warnings else []
+    evidence = warned + _evidence(analysis, at_floor, float(data.t[-1] - data.t[0]))
     conclusion, adequate = _conclusion(cands, at_floor, unid)
     summary = "; ".join(evidence + [conclusion]) if evidence else conclusion
     summary = summary[0].upper() + summary[1:]

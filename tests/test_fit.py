@@ -159,3 +159,21 @@ def test_coloured_noise_correction_matches_the_scatter():
     scatter = np.std(est, ddof=1)
     assert np.mean(white) / scatter < 0.6
     assert 0.7 < np.mean(corrected) / scatter < 1.4
+
+
+def test_a_fit_whose_vehicle_has_no_mode_at_the_measured_oscillation_is_flagged():
+    from dataclasses import replace
+
+    from estimator.fit import missed_oscillation
+    from estimator.residuals import modes
+    from estimator.start import dominant_frequency
+    data, _, true = simulated(noise={"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}, seed=4)
+    good = fit(Model(()), data)
+    assert missed_oscillation(good, data) is None and good.warnings == ()
+    # the rates' strongest oscillation is one of the fitted vehicle's body-axis modes
+    omega = abs(2 * np.pi * dominant_frequency(data))
+    assert min(abs(m.omega - omega) for m in modes(good.model, good.parameters, data)) < 0.3 * omega
+    # a statically unstable vehicle (Cma > 0) diverges instead of oscillating: no such mode
+    wrong = replace(good, parameters=good.parameters.with_values({"Cma": -0.1 * true["Cma"]}))
+    words = missed_oscillation(wrong, data)
+    assert words is not None and f"({abs(dominant_frequency(data)):.2f} Hz)" in words
