@@ -16,7 +16,8 @@ import numpy as np
 
 from . import effects as catalog
 from .candidates import NOT_TRIED, Candidate, rank, unidentified
-from .fit import fit, refit
+from .errors import SpinfitError
+from .fit import _better, fit, missed_oscillation, refit
 from .model import Model
 from .parameters import ParameterSet
 from .residuals import ResidualAnalysis, analyse
@@ -277,7 +278,11 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
             lags[g] = pg[0]
     cands = rank(model, data, result, fast, effects=candidates, lags=lags, deadline=deadline)
     unid = unidentified(result)
-    warned = [f"the fit itself warns: {'; '.join(result.warnings)}"] if result.warnings else []
+    warnings = list(result.warnings)
+    missed = missed_oscillation(result, data)     # also for fits made without fit()'s checks
+    if missed and missed not in warnings:
+        warnings.append(missed)
+    warned = [f"the fit itself warns: {'; '.join(warnings)}"] if warnings else []
     evidence = warned + _evidence(analysis, at_floor, float(data.t[-1] - data.t[0]))
     conclusion, adequate = _conclusion(cands, at_floor, unid)
     summary = "; ".join(evidence + [conclusion]) if evidence else conclusion
@@ -354,4 +359,9 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, 
         equivalents = tuple(c.effect for c in group if c is not chosen)
         model = model.with_effect(chosen.effect)
         result = refit(chosen.result, data, model)
+        if missed_oscillation(result, data):   # the warm path can keep a wrong minimum: start afresh too
+            try:
+                result = _better(result, fit(model, data, keep=keep))
+            except SpinfitError:
+                pass
     return tuple(steps)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import propagate
+from . import lti, propagate
 from .effects.base import Context
 from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_state,
                      sample_context, spectral_bound, x0_of)
@@ -71,6 +71,9 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
     if not model.linear:
         from .nonlinear import predict_nonlinear
         return predict_nonlinear(model, pset, data, theta, jacobian, guess)
+    if lti.applies(model, data):
+        y, jac, z = lti.predict_constant(model, pset, data, theta, jacobian)
+        return Prediction(y, jac, pset.free_names, z)
     return _predict_linear(model, pset, data, theta, jacobian)[0]
 
 

@@ -126,11 +126,17 @@ def initial_state(data: FlightData, params: ParameterSet) -> dict[str, float]:
     return {"v0": float(v), "w0": float(w), "q0": float(q), "r0": float(r)}
 
 
+PEAK_RATIO = 30.0
+"""How far above the spectrum's median the strongest peak of the rates must stand to be an oscillation."""
+
+
 def dominant_frequency(data: FlightData) -> float | None:
     """Signed frequency (Hz) of the strongest oscillation of ``q + i r`` in body axes.
 
     The peak of the Hann-windowed spectrum of the mean-removed complex rate;
-    None for fewer than 16 samples.
+    None for fewer than 16 samples, or when no peak stands out (below
+    ``PEAK_RATIO`` times the spectrum's median: white noise peaks near
+    ``log N`` times its mean).
     """
     xi = data.y[:, 0] + 1j * data.y[:, 1]
     xi = xi - xi.mean()
@@ -140,7 +146,10 @@ def dominant_frequency(data: FlightData) -> float | None:
     dt = float(np.median(np.diff(data.t)))
     spec = np.abs(np.fft.fft(xi * np.hanning(n))) ** 2
     spec[0] = 0.0
-    return float(np.fft.fftfreq(n, dt)[int(np.argmax(spec))])
+    k = int(np.argmax(spec))
+    if spec[k] < PEAK_RATIO * np.median(spec):
+        return None
+    return float(np.fft.fftfreq(n, dt)[k])
 
 
 def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:

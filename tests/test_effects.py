@@ -123,3 +123,37 @@ def test_sensitivities_agree_when_intervals_are_split():
     model = Model(("gyro_dynamics", "gyro_delay"))
     ps = at_truth(model, true)
     assert_jacobian_matches_differences(model, ps, data, 1e-5)
+
+
+LTI_EFFECTS = ("trim", "magnus", "gyro_dynamics", "accel_dynamics", "gyro_bias", "accel_bias",
+               "accel_lever_arm", "gyro_misalignment", "accel_misalignment", "gyro_scale", "accel_scale")
+
+
+def test_constant_conditions_take_one_transition_matrix_and_agree_with_the_general_path():
+    from estimator import lti
+    from estimator.predict import _predict_linear
+    from estimator.vehicle import FlightData
+    model = Model(LTI_EFFECTS)
+    values = {k: v for e in LTI_EFFECTS for k, v in TRUE_VALUES[e].items()}
+    data, _, true = simulated(LTI_EFFECTS, values, duration=0.137)     # 137 samples: not a power of 2
+    const = FlightData(data.t, data.y, np.full(data.n, data.V[0]), np.full(data.n, data.qbar[0]),
+                       np.full(data.n, data.p[0]), data.vehicle)
+    assert lti.applies(model, const) and not lti.applies(model, data)
+    assert not lti.applies(Model(("gyro_delay",)), const)            # delays take the general path
+    ps = at_truth(model, true).freed("Cyb")
+    for jacobian in (True, False):
+        y, jac, z = lti.predict_constant(model, ps, const, ps.vector(), jacobian)
+        ref = _predict_linear(model, ps, const, ps.vector(), jacobian)[0]
+        assert np.abs(y - ref.y).max() <= 1e-12 * np.abs(ref.y).max()
+        assert np.abs(z - ref.states).max() <= 1e-12 * np.abs(ref.states).max()
+        if jacobian:
+            scale = np.abs(ref.jac).max(axis=(0, 1)) + 1e-300
+            assert (np.abs(jac - ref.jac).max(axis=(0, 1)) / scale).max() <= 1e-9
+    assert_jacobian_matches_differences(model, ps, const, 5e-5)
+    # repeated squaring against the plain recurrence
+    B = np.linalg.qr(np.random.default_rng(1).normal(size=(5, 5)))[0] * 0.99
+    X0 = np.arange(10.0).reshape(5, 2)
+    loop = [X0]
+    for _ in range(12):
+        loop.append(B @ loop[-1])
+    assert np.allclose(lti.powers_applied(B, X0, 13), np.array(loop), rtol=0, atol=1e-12)

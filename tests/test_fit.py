@@ -177,3 +177,12 @@ def test_a_fit_whose_vehicle_has_no_mode_at_the_measured_oscillation_is_flagged(
     wrong = replace(good, parameters=good.parameters.with_values({"Cma": -0.1 * true["Cma"]}))
     words = missed_oscillation(wrong, data)
     assert words is not None and f"({abs(dominant_frequency(data)):.2f} Hz)" in words
+    # rates that are noise alone have no dominant oscillation to miss
+    from estimator.vehicle import FlightData
+    rng = np.random.default_rng(3)
+    quiet = FlightData(data.t, rng.normal(size=data.y.shape) * SIGMA_QUIET, data.V, data.qbar, data.p,
+                       data.vehicle)
+    assert dominant_frequency(quiet) is None and missed_oscillation(wrong, quiet) is None
+
+
+SIGMA_QUIET = np.array([0.01, 0.01, 0.1, 0.1])

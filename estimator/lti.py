@@ -1,0 +1,112 @@
+"""Prediction when the flight conditions are constant and the sampling uniform.
+
+Then one transition matrix serves every sample.  With the sensitivities it
+is the exponential of one block-triangular matrix: for the augmented state
+``Z`` (``Z' = M Z``) and its derivatives ``S_q`` (``S_q' = M S_q + E_q Z``,
+``E_q = dM/dtheta_q``)::
+
+    d/dt [Z; S_1; ...; S_Q] = [[M, 0, ..., 0], [E_1, M, ...], ..., [E_Q, 0, ..., M]] [Z; S_1; ...]
+
+so ``B = expm(h * that)`` carries states and exact sensitivities over one
+sample interval (its off-diagonal blocks are the Frechet derivatives of
+``expm(M h)``).  The history ``B^k X_0`` comes from repeated squaring:
+about ``log2 N`` batched products instead of a loop over the samples.  The
+result equals the general path of :mod:`estimator.predict` to rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from .effects.base import Context
+from .linear import H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_state, x0_of
+from .rigid_body import STATE_NAMES
+from .vehicle import GROUPS
+
+UNIFORM = 1e-9
+"""Largest relative spread of the sample intervals still taken as uniform sampling."""
+
+
+def applies(model, data) -> bool:
+    """Constant ``V, qbar, p``, uniform sampling, a linear model without delays."""
+    if not model.linear or data.n < 2 or any(model.delay(g) is not None for g in GROUPS):
+        return False
+    if any(np.ptp(a) != 0 for a in (data.V, data.qbar, data.p)):
+        return False
+    h = np.diff(data.t)
+    return bool(np.ptp(h) <= UNIFORM * h[0])
+
+
+def powers_applied(B: np.ndarray, X0: np.ndarray, n: int) -> np.ndarray:
+    """``[B^k X0 for k in range(n)]`` for a matrix ``X0``, shape ``(n,) + X0.shape``,
+    by repeated squaring (each doubling one matrix product)."""
+    rows, c = X0.shape
+    out = np.empty((rows, n, c))          # samples in the middle: a doubling is one GEMM
+    out[:, 0] = X0
+    P, m = B, 1
+    while m < n:
+        take = min(m, n - m)
+        out[:, m:m + take] = (P @ out[:, :take].reshape(rows, take * c)).reshape(rows, take, c)
+        m += take
+        if m < n:
+            P = P @ P
+    return out.transpose(1, 0, 2)
+
+
+def predict_constant(model, pset, data, theta, jacobian):
+    """Outputs, sensitivities and state history; see :func:`estimator.predict.predict`.
+
+    Returns
+    -------
+    y : ndarray (N, 4)
+    jac : ndarray (N, 4, P) or None
+    z : ndarray (N, nz)
+    """
+    names = pset.free_names
+    P = len(names)
+    other = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
+    cols = other if jacobian else np.array([], dtype=int)
+    Q = len(cols)
+    layout = Layout.of(model)
+    nz = layout.nz
+    vals = directional_values(pset, theta, cols)
+    ctx = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None], data.p[:1, None, None])
+    maps = affine_maps(model, vals, ctx)
+    system = LinearSystem(model, layout, vals, maps, maps, Q)
+    Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *(m[:, 0] for m in maps))
+    h = float(data.t[1] - data.t[0])
+    M = system.M[0]
+    C = system.C[0]                                           # (4, nz)
+    N = data.n
+    if not jacobian:
+        z = powers_applied(expm(M * h), Z0[0].real[:, None], N)[:, :, 0]
+        return z @ C.T, None, z
+
+    # the block-triangular generator of states and sensitivities
+    E = system.dM_times(np.eye(nz), np.zeros(nz, dtype=int))  # (nz, nz, Q): column i of dM_q
+    n_b = nz * (1 + Q)
+    gen = np.zeros((n_b, n_b))
+    for q in range(1 + Q):
+        gen[q * nz:(q + 1) * nz, q * nz:(q + 1) * nz] = M
+        if q:
+            gen[q * nz:(q + 1) * nz, :nz] = E[:, :, q - 1].T
+    B = expm(gen * h)
+    # columns: [Z; S_1..S_Q] of the parameters, then dZ/dx0 per initial state (top block only)
+    states = [j for j, n in enumerate(STATE_NAMES) if n in names]
+    X0 = np.zeros((n_b, 1 + len(states)))
+    X0[:nz, 0] = Z0[0].real
+    X0[nz:, 0] = (Z0[1:].imag / H_STEP).ravel()
+    for k, j in enumerate(states):
+        X0[:nz, 1 + k] = G[:, j]
+    X = powers_applied(B, X0, N)                              # (N, n_b, 1 + states)
+    z = X[:, :nz, 0]
+    S = np.zeros((N, nz, P))
+    S[:, :, other] = X[:, nz:, 0].reshape(N, Q, nz).transpose(0, 2, 1)
+    for k, j in enumerate(states):
+        S[:, :, names.index(STATE_NAMES[j])] = X[:, :nz, 1 + k]
+    y = z @ C.T
+    jac = np.einsum("cj,kjp->kcp", C, S)
+    dC = system.dC_times(z, np.zeros(N, dtype=int))           # (N, 4, Q)
+    jac[:, :, other] += dC
+    return y, jac, z
