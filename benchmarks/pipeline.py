@@ -55,8 +55,8 @@ def main(window: float, step: float):
         t0 = time.perf_counter()
         pipe.open()
         pipe.start()
-        pipe.finish_input()
-        pipe.worker.wait_idle(timeout=3600)
+        pipe.wait_input(timeout=3600)          # the whole recording read and handed over
+        pipe.finish_input(timeout=3600)        # then every window fitted
         wall = time.perf_counter() - t0
         results = pipe.worker.results(since=None, limit=10 ** 6)
         stats = pipe.worker.stats()

@@ -101,14 +101,16 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
                                                        weights, max_evaluations, keep))
             params = params.with_values(_clip(params, _movable(params, first, keep)))
     result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings)
-    if guess and (degenerate(result, data) or missed_oscillation(result, data)):
+    missed = missed_oscillation(result, data)
+    if guess and (degenerate(result, data) or missed):
         retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
-        result = _better(result, retry)
+        better = _better(result, retry)
+        if better is not result:
+            result, missed = better, missed_oscillation(better, data)
     reasons = degenerate(result, data)
     if reasons:
         result = replace(result, warnings=result.warnings + (
             "degenerate fit (" + "; ".join(reasons) + "): give starting values with --guess",))
-    missed = missed_oscillation(result, data)
     if missed:
         result = replace(result, warnings=result.warnings + (missed,))
     return _timed(result, time.perf_counter() - t0)

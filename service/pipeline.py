@@ -121,6 +121,14 @@ class Pipeline:
                             f"model {self.worker.model_state()[0]}; windows of {self.settings.window:g} s "
                             f"every {self.settings.step:g} s")
 
+    def wait_input(self, timeout: float | None = None) -> bool:
+        """Wait until the source has ended by itself (a replay read to its end) and ingest
+        has handed every frame to the worker.  False on timeout, or before :meth:`start`."""
+        if self._thread is None:
+            return False
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
     def finish_input(self, timeout: float | None = 60.0) -> bool:
         """End the input: stop the source, let ingest hand over what it held, and wait
         until every complete window is fitted.  False if that took longer than ``timeout``."""

@@ -252,3 +252,23 @@ def test_rerun_connect_without_a_viewer_turns_itself_off_at_once():
     assert time.monotonic() - t0 < 2.0
     assert not sink.active and "no Rerun viewer is listening" in heard[0]
     sink.close()
+
+
+def test_a_replay_is_read_to_its_end_before_the_last_windows_are_fitted(tmp_path):
+    from service.pipeline import build_pipeline
+    from service.settings import Settings
+    rec, _ = write_flight(tmp_path / "f.mcap", duration=1.0, noise=NOISE, seed=2)
+    pipe = build_pipeline(Settings(replay=str(tmp_path / "f.mcap"), speed=0.0, effects=(),
+                                   window=0.2, step=0.1, max_backlog=10 ** 6))
+    assert pipe.wait_input(0.1) is False              # not started: nothing to wait for
+    pipe.start()
+    try:
+        assert pipe.wait_input(60) and pipe.finish_input(120)
+        starts = [r.t_start for r in pipe.worker.results()]
+        # every window [t, t + 0.2) lying inside the recording was fitted, however fast the replay read
+        span = rec.imu_t[-1] - rec.imu_t[0] + np.median(np.diff(rec.imu_t))
+        complete = int(np.floor((span - 0.2) / 0.1 + 1e-9)) + 1
+        assert len(starts) == complete == pipe.worker.stats()["fitted"]
+        assert np.allclose(np.diff(starts), 0.1)
+    finally:
+        pipe.stop()
