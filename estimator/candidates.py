@@ -8,14 +8,19 @@ by maximum likelihood with the noise variances estimated per channel::
     -2 log L = N sum_c log R_c + const
     LR       = sum_c N_eff,c log(R_c,before / R_c,after)    ~ chi2(k) if the effect is absent
     dBIC     = -LR + k log(sum_c N_eff,c)
+    explained = sum_c N log(R_c,before / R_c,after)
 
 with ``N`` counted per channel as the independent samples of the residuals
 after adding the effect (``N_eff``: about ``N`` for white residuals, far
 fewer when vibration or turbulence colours them, which would otherwise make
-every candidate look significant).  Candidates are ranked by ``dBIC`` (best
-first); one is significant when ``dBIC < -10`` (very strong evidence, Kass
-and Raftery 1995), it converged, none of its parameters ended at a physical
-bound and the data identify at least one of them.  Two
+every candidate look significant).  A candidate is significant when
+``dBIC < -10`` (very strong evidence, Kass and Raftery 1995), it converged,
+none of its parameters ended at a physical bound and the data identify at
+least one of them.  The significant candidates come first, ranked by how much
+of the misfit they explain (``explained``, every sample counted: one that
+removes most of a large misfit but leaves structure behind, which makes its
+``N_eff`` small, outranks one that removes a small misfit completely); the
+others follow by ``dBIC``.  Two
 significant candidates are equivalent when their fitted predictions explain
 the measurements equally well: their likelihood-ratio statistics differ by
 less than 10, whatever their number of parameters.  Nothing here knows which
@@ -55,7 +60,11 @@ class Candidate:
         The refit (None if it failed; see ``error``).
     lr : float
         Likelihood-ratio statistic against the current model (twice the drop
-        in the negative log-likelihood, :attr:`delta_cost`).
+        in the negative log-likelihood, :attr:`delta_cost`), each channel
+        counted by its independent residual samples.
+    explained : float
+        The same statistic with every sample counted: how much of the misfit
+        the effect removes (the ranking of significant candidates).
     dof : int
         Parameters the effect adds.
     p_value : float
@@ -84,6 +93,7 @@ class Candidate:
     at_bound: tuple[str, ...] = ()
     n_eff: tuple[float, ...] = ()
     error: str | None = None
+    explained: float = 0.0
 
     @property
     def delta_cost(self) -> float:
@@ -110,6 +120,7 @@ class Candidate:
             "delta_bic": self.delta_bic,
             "delta_cost": self.delta_cost,
             "lr": self.lr,
+            "explained": self.explained,
             "dof": self.dof,
             "p_value": self.p_value,
             "parameters": {k: {"value": v, "sigma": s} for k, (v, s) in self.parameters.items()},
@@ -250,10 +261,11 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
         bad = unidentified(r, names)
         at_bound = [n for n in names if _at_bound(r, n)]
         sig = bool(dbic < SIGNIFICANT_BIC and r.converged and not at_bound and len(bad) < len(names))
+        explained = likelihood_ratio(base, r, np.full(n_eff.shape, float(r.residuals.shape[0])))
         out.append(Candidate(e, r, lr, k, float(stats.chi2.sf(lr, k)), dbic, sig,
                              unidentified=bad, at_bound=tuple(at_bound),
-                             n_eff=tuple(float(v) for v in n_eff)))
-    out.sort(key=lambda c: (c.delta_bic, c.dof))
+                             n_eff=tuple(float(v) for v in n_eff), explained=explained))
+    out.sort(key=lambda c: (not c.significant, -c.explained if c.significant else c.delta_bic, c.dof))
     return _with_equivalence(out)
 
 

@@ -221,3 +221,18 @@ def test_delay_starts_stay_inside_their_bounds_for_a_slow_mode():
         for lag in (None, -30.0):
             for start in _starts(effect, 0.2, lag):        # a 0.03 Hz fast mode
                 assert all(0 <= v <= hi for v in start.values())
+
+
+@pytest.mark.slow
+def test_the_effect_that_removes_most_of_the_misfit_ranks_first():
+    # a large gyro lag and a small trim (the bundled long flight's case): adding the lag alone
+    # leaves the trim's structure behind (few independent residual samples), adding the trim alone
+    # cleans its small share; the lag must still come first, as it explains far more
+    vehicle, flight, truth, x0 = CONFIGS["rocket"]
+    values = {"gyro_wn": 150.0, "gyro_zeta": 0.6, "Cm0": 0.002, "Cn0": -0.0015}
+    data, _, _ = simulated(("gyro_dynamics", "trim"), values, vehicle=vehicle, flight=flight,
+                           truth=truth, x0=x0, duration=0.5, noise=NOISE, seed=5)
+    d = diagnose(Model(()), data)
+    sig = [c for c in d.candidates if c.significant]
+    assert sig[0].effect == "gyro_dynamics", [(c.effect, c.delta_bic, c.explained) for c in sig]
+    assert sig[0].explained == max(c.explained for c in sig)
