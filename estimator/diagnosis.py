@@ -16,6 +16,7 @@ import numpy as np
 
 from . import effects as catalog
 from .candidates import NOT_TRIED, Candidate, rank, unidentified
+from .effects.base import Stage
 from .errors import SpinfitError
 from .fit import _better, fit, missed_oscillation, refit
 from .model import Model
@@ -292,6 +293,15 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     return Diagnosis(result, analysis, cands, at_floor, tol, adequate, unid, tuple(evidence), summary)
 
 
+def choose(group) -> Candidate:
+    """Which of equivalent candidates to add: the fewest parameters; between as many, one
+    whose parameters enter the outputs linearly (an offset, a trim) before an instrument's
+    dynamics or a delay, whose parameters shape the response; then the catalog's order."""
+    order = {n: i for i, n in enumerate(catalog.names())}
+    shaping = (Stage.DYNAMICS, Stage.DELAY)
+    return min(group, key=lambda c: (c.dof, catalog.REGISTRY[c.effect].stage in shaping, order[c.effect]))
+
+
 @dataclass(frozen=True)
 class AutoStep:
     """One model of an :func:`auto` run."""
@@ -315,8 +325,11 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, 
          max_steps: int = 6, on_step=None, budget: float | None = None) -> tuple[AutoStep, ...]:
     """Add the best significant effect and refit, until the model is adequate.
 
-    Between equivalent explanations the one with fewer parameters (then the
-    catalog's order) is added, and the step says which others were equivalent.
+    Between equivalent explanations the one with fewer parameters is added;
+    between as many, one whose parameters enter the outputs linearly (an
+    offset, a trim) before an instrument's dynamics or a delay, the less
+    flexible explanation; then the catalog's order.  The step says which
+    others were equivalent.
 
     Parameters
     ----------
@@ -335,7 +348,6 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, 
     result = fit(model, data, params, keep=keep)
     steps = []
     added, equivalents = None, ()
-    order = {n: i for i, n in enumerate(catalog.names())}
     for _ in range(max_steps + 1):
         d = diagnose(model, data, result=result, deadline=deadline)
         untried = [c.effect for c in d.candidates if c.error == NOT_TRIED]
@@ -354,7 +366,7 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, 
         if d.adequate or best is None or stopped:
             break
         group = [best] + [c for c in d.candidates if c.effect in best.equivalent_to and c.result is not None]
-        chosen = min(group, key=lambda c: (c.dof, order[c.effect]))
+        chosen = choose(group)
         added = chosen.effect
         equivalents = tuple(c.effect for c in group if c is not chosen)
         model = model.with_effect(chosen.effect)

@@ -236,3 +236,18 @@ def test_the_effect_that_removes_most_of_the_misfit_ranks_first():
     sig = [c for c in d.candidates if c.significant]
     assert sig[0].effect == "gyro_dynamics", [(c.effect, c.delta_bic, c.explained) for c in sig]
     assert sig[0].explained == max(c.explained for c in sig)
+
+
+def test_between_equivalent_explanations_the_fewest_and_least_flexible_parameters_win():
+    from estimator.candidates import Candidate
+    from estimator.diagnosis import choose
+
+    def cand(effect, dof):
+        return Candidate(effect, None, 100.0, dof, 0.0, -50.0, True)
+
+    # an accelerometer resonance and an accelerometer offset, both two parameters: the offset
+    assert choose([cand("accel_dynamics", 2), cand("accel_bias", 2)]).effect == "accel_bias"
+    # a one-parameter delay against a two-parameter instrument: the delay
+    assert choose([cand("gyro_dynamics", 2), cand("gyro_delay", 1)]).effect == "gyro_delay"
+    # a bias and a trim: the bias (two parameters against four)
+    assert choose([cand("trim", 4), cand("gyro_bias", 2)]).effect == "gyro_bias"
