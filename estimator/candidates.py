@@ -222,7 +222,7 @@ NOT_TRIED = "not tried: the time budget ran out"
 
 def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
          effects=None, lags: dict | None = None, deadline: float | None = None) -> tuple[Candidate, ...]:
-    """Every candidate effect, best first (lowest dBIC).
+    """Every candidate effect, best first: the significant ones by what they explain, then by dBIC.
 
     Parameters
     ----------

@@ -18,7 +18,7 @@ from . import effects as catalog
 from .candidates import NOT_TRIED, Candidate, rank, unidentified
 from .effects.base import Stage
 from .errors import SpinfitError
-from .fit import _better, fit, missed_oscillation, refit
+from .fit import better_fit, fit, missed_oscillation, refit
 from .model import Model
 from .parameters import ParameterSet
 from .residuals import ResidualAnalysis, analyse
@@ -373,7 +373,7 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *, 
         result = refit(chosen.result, data, model)
         if missed_oscillation(result, data):   # the warm path can keep a wrong minimum: start afresh too
             try:
-                result = _better(result, fit(model, data, keep=keep))
+                result = better_fit(result, fit(model, data, keep=keep))
             except SpinfitError:
                 pass
     return tuple(steps)

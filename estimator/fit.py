@@ -97,14 +97,14 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
             first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
                            max_evaluations, [], tol=1e-6)
             if degenerate(first, data):
-                first = _better(first, _from_frequency(ideal, data, parameters_for(ideal, params),
-                                                       weights, max_evaluations, keep))
+                first = better_fit(first, _from_frequency(ideal, data, parameters_for(ideal, params),
+                                                          weights, max_evaluations, keep))
             params = params.with_values(_clip(params, _movable(params, first, keep)))
     result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings)
     missed = missed_oscillation(result, data)
     if guess and (degenerate(result, data) or missed):
         retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
-        better = _better(result, retry)
+        better = better_fit(result, retry)
         if better is not result:
             result, missed = better, missed_oscillation(better, data)
     reasons = degenerate(result, data)
@@ -164,7 +164,7 @@ def _movable(params: ParameterSet, result: FitResult, keep) -> dict:
             if k in params and params[k].tie is None and params[k].free and k not in keep}
 
 
-def _better(a: FitResult, b: FitResult | None) -> FitResult:
+def better_fit(a: FitResult, b: FitResult | None) -> FitResult:
     """The fit with the higher likelihood (the lower sum of log residual variances)."""
     if b is None:
         return a
