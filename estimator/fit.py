@@ -263,7 +263,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         if key in full:
             return full[key]
         if jacobian:
-            full.clear()
+            while len(full) >= 2:   # keep the newest two: a rejected last trial leaves the solution
+                full.pop(next(iter(full)))
             full[key] = predict(model, params, data, v, jacobian=True, guess=last.get("states"))
             last["states"] = full[key].states
             return full[key]
@@ -323,7 +324,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     cov_coloured = Ainv @ coloured_information(Jw * inv[None, :, None], e) @ Ainv
     sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
     fitted = params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
-    at_bounds = [n for n, v, a, b in zip(names, x, lo, hi) if np.isclose(v, a) or np.isclose(v, b)]
+    near = np.isclose(x, lo) | np.isclose(x, hi)
+    at_bounds = [n for n, at in zip(names, near) if at]
     if at_bounds:
         warnings.append("at a bound: " + ", ".join(at_bounds))
     converged = bool(res.status > 0 and np.all(np.isfinite(x)))
