@@ -167,6 +167,7 @@ def test_a_fit_whose_vehicle_has_no_mode_at_the_measured_oscillation_is_flagged(
     from estimator.fit import missed_oscillation
     from estimator.residuals import modes
     from estimator.start import dominant_frequency
+    from estimator.vehicle import FlightData
     data, _, true = simulated(noise={"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}, seed=4)
     good = fit(Model(()), data)
     assert missed_oscillation(good, data) is None and good.warnings == ()
@@ -178,11 +179,6 @@ def test_a_fit_whose_vehicle_has_no_mode_at_the_measured_oscillation_is_flagged(
     words = missed_oscillation(wrong, data)
     assert words is not None and f"({abs(dominant_frequency(data)):.2f} Hz)" in words
     # rates that are noise alone have no dominant oscillation to miss
-    from estimator.vehicle import FlightData
-    rng = np.random.default_rng(3)
-    quiet = FlightData(data.t, rng.normal(size=data.y.shape) * SIGMA_QUIET, data.V, data.qbar, data.p,
-                       data.vehicle)
+    noise = np.random.default_rng(3).normal(size=data.y.shape) * np.array([0.01, 0.01, 0.1, 0.1])
+    quiet = FlightData(data.t, noise, data.V, data.qbar, data.p, data.vehicle)
     assert dominant_frequency(quiet) is None and missed_oscillation(wrong, quiet) is None
-
-
-SIGMA_QUIET = np.array([0.01, 0.01, 0.1, 0.1])
