@@ -108,7 +108,8 @@ class Diagnosis:
             lines += ["", f"{'candidate':<20}{'dBIC':>11}{'signif.':>9}  {'rms after (q, r, ay, az)':<34}parameters"]
             for c in self.candidates:
                 if c.result is None:
-                    lines.append(f"{c.effect:<20}{'failed':>11}  {c.error}")
+                    what = "not tried" if c.error == NOT_TRIED else "failed"
+                    lines.append(f"{c.effect:<20}{what:>11}  {c.error}")
                     continue
                 rms = ", ".join(f"{v:.3g}" for v in c.rms_after.values())
                 pars = ", ".join(f"{k}={v:.4g}±{s:.2g}" for k, (v, s) in c.parameters.items())
@@ -206,8 +207,12 @@ def _conclusion(cands, at_floor, unid) -> tuple[str, bool]:
     text, adequate = _verdict(cands, at_floor, unid)
     untried = [c.effect for c in cands if c.error == NOT_TRIED]
     if untried:   # a verdict on part of the catalog is not a verdict on the model
-        text = text.rstrip(".") + (f"; the time budget ran out before {', '.join(untried)} "
-                                   "could be tried")
+        late = f"the time budget ran out before {', '.join(untried)} could be tried"
+        if adequate:
+            text = ("residuals are at the noise floor on every channel and none of the candidates "
+                    f"tried is significant, but {late}: the model is not shown adequate")
+        else:
+            text = text.rstrip(".") + f"; {late}"
         adequate = False
     return text, adequate
 

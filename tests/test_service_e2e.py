@@ -245,6 +245,7 @@ def test_the_live_loop_diagnose_add_the_effect_diagnose_again(tmp_path):
             # a budget too small for any candidate refit: nothing tried, so no verdict of adequacy
             d3 = get(client, "/diagnosis", params={"budget": 1e-6}).json()
             assert d3["adequate"] is False and "time budget" in d3["summary"]
+            assert "not shown adequate" in d3["summary"] and "the model is adequate" not in d3["summary"]
             assert all(c["error"].startswith("not tried") for c in d3["candidates"])
             assert client.get("/diagnosis", params={"budget": 0}).status_code == 422
     finally:
