@@ -15,8 +15,9 @@ after adding the effect (``N_eff``: about ``N`` for white residuals, far
 fewer when vibration or turbulence colours them, which would otherwise make
 every candidate look significant).  A candidate is significant when
 ``dBIC < -10`` (very strong evidence, Kass and Raftery 1995), it converged,
-none of its parameters ended at a physical bound and the data identify at
-least one of them.  The significant candidates come first, ranked by how much
+none of its parameters ended at a physical bound, the data identify at
+least one of them and its values make physical sense (an instrument no slower
+than half the fast mode: :meth:`~estimator.effects.base.Effect.implausible`).  The significant candidates come first, ranked by how much
 of the misfit they explain (``explained``, every sample counted: one that
 removes most of a large misfit but leaves structure behind, which makes its
 ``N_eff`` small, outranks one that removes a small misfit completely); the
@@ -78,6 +79,8 @@ class Candidate:
         Parameters of the effect that ended at a physical bound.
     n_eff : tuple of float
         Independent residual samples per channel after adding the effect.
+    implausible : str or None
+        Why the fitted values make no physical sense, if they do not.
     error : str or None
     """
 
@@ -94,6 +97,7 @@ class Candidate:
     n_eff: tuple[float, ...] = ()
     error: str | None = None
     explained: float = 0.0
+    implausible: str | None = None
 
     @property
     def delta_cost(self) -> float:
@@ -128,6 +132,7 @@ class Candidate:
             "equivalent_to": list(self.equivalent_to),
             "unidentified": list(self.unidentified),
             "at_bound": list(self.at_bound),
+            "implausible": self.implausible,
             "n_eff": list(self.n_eff),
             "converged": None if self.result is None else self.result.converged,
             "error": self.error,
@@ -260,11 +265,14 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
         names = [p.name for p in cls.parameters]
         bad = unidentified(r, names)
         at_bound = [n for n in names if _at_bound(r, n)]
-        sig = bool(dbic < SIGNIFICANT_BIC and r.converged and not at_bound and len(bad) < len(names))
+        why = cls.implausible({n: r.value(n) for n in names}, fast_omega)
+        sig = bool(dbic < SIGNIFICANT_BIC and r.converged and not at_bound and len(bad) < len(names)
+                   and why is None)
         explained = likelihood_ratio(base, r, np.full(n_eff.shape, float(r.residuals.shape[0])))
         out.append(Candidate(e, r, lr, k, float(stats.chi2.sf(lr, k)), dbic, sig,
                              unidentified=bad, at_bound=tuple(at_bound),
-                             n_eff=tuple(float(v) for v in n_eff), explained=explained))
+                             n_eff=tuple(float(v) for v in n_eff), explained=explained,
+                             implausible=why))
     out.sort(key=lambda c: (not c.significant, -c.explained if c.significant else c.delta_bic, c.dof))
     return _with_equivalence(out)
 

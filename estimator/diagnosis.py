@@ -116,6 +116,7 @@ class Diagnosis:
                 eq = f"  ~ equivalent to {', '.join(c.equivalent_to)}" if c.equivalent_to else ""
                 unid = f"  (not identified: {', '.join(c.unidentified)})" if c.unidentified else ""
                 unid += f"  (at a bound: {', '.join(c.at_bound)})" if c.at_bound else ""
+                unid += f"  (implausible: {c.implausible})" if c.implausible else ""
                 lines.append(f"{c.effect:<20}{c.delta_bic:>11.1f}{'yes' if c.significant else 'no':>9}  "
                              f"{rms:<34}{pars}{eq}{unid}")
         lines += ["", self.summary]

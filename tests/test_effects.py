@@ -157,3 +157,14 @@ def test_constant_conditions_take_one_transition_matrix_and_agree_with_the_gener
     for _ in range(12):
         loop.append(B @ loop[-1])
     assert np.allclose(lti.powers_applied(B, X0, 13), np.array(loop), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", catalog.names())
+def test_the_test_values_are_physically_plausible_and_a_too_slow_instrument_is_not(name):
+    cls = catalog.REGISTRY[name]
+    values = {p.name: p.default for p in cls.parameters} | TRUE_VALUES[name]
+    assert cls.implausible(values, fast_omega=100.0) is None
+    if cls.stage == Stage.DYNAMICS:        # below half the fast mode: it would hide the motion
+        why = cls.implausible({**values, cls.wn: 40.0}, fast_omega=100.0)
+        assert why is not None and cls.wn in why
+        assert cls.implausible({**values, cls.wn: 60.0}, fast_omega=100.0) is None

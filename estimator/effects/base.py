@@ -111,5 +111,11 @@ class Effect:
         """Pure time delay (s) of the instrument group."""
         raise NotImplementedError
 
+    @classmethod
+    def implausible(cls, values: Values, fast_omega: float) -> str | None:
+        """Why fitted ``values`` make no physical sense for this effect on a vehicle whose
+        fast body-axis mode is ``fast_omega`` (rad/s); None when they do."""
+        return None
+
     def __repr__(self):
         return f"<effect {self.name}>"

@@ -59,6 +59,20 @@ class Dynamics(Effect):
     def natural(self, p):
         return p[self.wn], p[self.zeta]
 
+    SLOWEST = 0.5
+    """Lowest plausible natural frequency, as a fraction of the fast body-axis mode."""
+
+    @classmethod
+    def implausible(cls, values, fast_omega):
+        """An instrument below half the motion's frequency would attenuate that motion at
+        least threefold and lag it by over 150 degrees: no flight instrument is built so, and
+        such a fit is the resonance imitating something else (an offset, a slow drift)."""
+        wn = float(values[cls.wn])
+        if fast_omega > 0 and wn < cls.SLOWEST * fast_omega:
+            return (f"{cls.wn} = {wn:.3g} rad/s is below half the fast mode ({fast_omega:.3g} rad/s): "
+                    "an instrument that slow would hide the motion it measures")
+        return None
+
 
 class Delay(Effect):
     """Pure time delay: ``output(t) = input(t - tau)``."""
