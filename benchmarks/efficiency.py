@@ -60,7 +60,7 @@ def coloured(sc, seed, phi=0.8):
 
 
 def run(seeds: int, weights: str):
-    est, sig, sigc = [], [], []
+    est, sig = [], []
     sc = None
     for seed in range(seeds):
         sc, data = table1_data(seed)

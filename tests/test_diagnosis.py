@@ -200,7 +200,7 @@ def test_cli_diagnose_json_and_auto(tmp_path):
     for k, step in enumerate(doc["steps"]):
         resid = np.concatenate(series[f"/steps/{k}/q/residual"])
         assert np.sqrt(np.mean(resid ** 2)) == pytest.approx(step["rms"]["q"], rel=1e-6)
-    assert f"/steps/2/az/model" in series and "/channels/az/measured" in series
+    assert "/steps/2/az/model" in series and "/channels/az/measured" in series
     assert run("diagnose", tmp_path / "s.mcap", "--auto", "--max-steps", "0").returncode == 1
     # a time budget: spent before the first candidate, so the run stops at the start, adds nothing
     p = run("diagnose", tmp_path / "s.mcap", "--auto", "--budget", "1e-6", "--json")

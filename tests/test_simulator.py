@@ -6,7 +6,7 @@ import pytest
 from estimator.model import Model
 from estimator.predict import predict
 from estimator.vehicle import FlightHistory
-from helpers import ROCKET, SHELL, at_truth, decaying_flight, simulated
+from helpers import SHELL, at_truth, decaying_flight, simulated
 
 LINEAR_CASES = {
     "base": ((), {}),
