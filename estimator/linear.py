@@ -333,6 +333,22 @@ def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray
     return rho
 
 
+def parameter_columns(names) -> np.ndarray:
+    """Columns of ``names`` that are not initial states: the complex-step directions."""
+    return np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
+
+
+def initial_sensitivity(Z0: np.ndarray, G: np.ndarray, names, other: np.ndarray) -> np.ndarray:
+    """``dZ0/dtheta`` (nz, P) from :func:`initial_state`: the complex-step directions of
+    ``Z0`` for the parameter columns ``other``, ``G`` for the initial states."""
+    S0 = np.zeros((Z0.shape[1], len(names)))
+    S0[:, other] = (Z0[1:].imag / H_STEP).T
+    for j, n in enumerate(STATE_NAMES):
+        if n in names:
+            S0[:, names.index(n)] = G[:, j]
+    return S0
+
+
 def x0_of(vals, D):
     """The initial state ``v0, w0, q0, r0`` of every direction, shape ``(D, 4)``."""
     return np.stack([np.broadcast_to(np.reshape(vals[n], (-1,)), (D,)) for n in STATE_NAMES], axis=1)

@@ -20,19 +20,24 @@ import numpy as np
 from scipy.linalg import expm
 
 from .effects.base import Context
-from .linear import H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_state, x0_of
-from .rigid_body import STATE_NAMES
+from .linear import (Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
+                     initial_state, parameter_columns, x0_of)
 from .vehicle import GROUPS
 
 UNIFORM = 1e-9
 """Largest relative spread of the sample intervals still taken as uniform sampling."""
 
 
+def constant_conditions(data) -> bool:
+    """``V``, ``qbar`` and ``p`` the same at every sample."""
+    return all(np.ptp(a) == 0 for a in (data.V, data.qbar, data.p))
+
+
 def applies(model, data) -> bool:
     """Constant ``V, qbar, p``, uniform sampling, a linear model without delays."""
     if not model.linear or data.n < 2 or any(model.delay(g) is not None for g in GROUPS):
         return False
-    if any(np.ptp(a) != 0 for a in (data.V, data.qbar, data.p)):
+    if not constant_conditions(data):
         return False
     h = np.diff(data.t)
     return bool(np.ptp(h) <= UNIFORM * h[0])
@@ -65,7 +70,7 @@ def predict_constant(model, pset, data, theta, jacobian):
     """
     names = pset.free_names
     P = len(names)
-    other = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
+    other = parameter_columns(names)
     cols = other if jacobian else np.array([], dtype=int)
     Q = len(cols)
     layout = Layout.of(model)
@@ -93,18 +98,17 @@ def predict_constant(model, pset, data, theta, jacobian):
             gen[q * nz:(q + 1) * nz, :nz] = E[:, :, q - 1].T
     B = expm(gen * h)
     # columns: [Z; S_1..S_Q] of the parameters, then dZ/dx0 per initial state (top block only)
-    states = [j for j, n in enumerate(STATE_NAMES) if n in names]
-    X0 = np.zeros((n_b, 1 + len(states)))
+    S0 = initial_sensitivity(Z0, G, names, other)
+    states = np.setdiff1d(np.arange(P), other)
+    X0 = np.zeros((n_b, 1 + states.size))
     X0[:nz, 0] = Z0[0].real
-    X0[nz:, 0] = (Z0[1:].imag / H_STEP).ravel()
-    for k, j in enumerate(states):
-        X0[:nz, 1 + k] = G[:, j]
+    X0[nz:, 0] = S0[:, other].T.ravel()
+    X0[:nz, 1:] = S0[:, states]
     X = powers_applied(B, X0, N)                              # (N, n_b, 1 + states)
     z = X[:, :nz, 0]
     S = np.zeros((N, nz, P))
     S[:, :, other] = X[:, nz:, 0].reshape(N, Q, nz).transpose(0, 2, 1)
-    for k, j in enumerate(states):
-        S[:, :, names.index(STATE_NAMES[j])] = X[:, :nz, 1 + k]
+    S[:, :, states] = X[:, :nz, 1:]
     y = z @ C.T
     jac = np.einsum("cj,kjp->kcp", C, S)
     dC = system.dC_times(z, np.zeros(N, dtype=int))           # (N, 4, Q)

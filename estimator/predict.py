@@ -16,11 +16,10 @@ import numpy as np
 
 from . import lti, propagate
 from .effects.base import Context
-from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_state,
-                     sample_context, spectral_bound, x0_of)
+from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
+                     initial_state, parameter_columns, sample_context, spectral_bound, x0_of)
 from .model import Model
 from .parameters import ParameterSet
-from .rigid_body import STATE_NAMES
 from .vehicle import GROUPS, FlightData
 
 @dataclass(frozen=True)
@@ -255,7 +254,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     """
     names = pset.free_names
     P = len(names)
-    other = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
+    other = parameter_columns(names)
     layout = Layout.of(model)
     ctx_s = sample_context(data)
     h = np.diff(data.t)
@@ -264,7 +263,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     Q = len(cols)
     vals = directional_values(pset, theta, cols)
     eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
-    constant = x_ref is None and all(np.ptp(a) == 0 for a in (data.V, data.qbar, data.p))
+    constant = x_ref is None and lti.constant_conditions(data)
     if constant:   # the same system at every sample: build it once
         ctx1 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None],
                        data.p[:1, None, None])
@@ -288,12 +287,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
 
     S = None
     if jacobian:
-        S0 = np.zeros((layout.nz, P))
-        S0[:, other] = (Z0[1:].imag / H_STEP).T
-        for j, n in enumerate(STATE_NAMES):
-            if n in names:
-                S0[:, names.index(n)] = G[:, j]
-
+        S0 = initial_sensitivity(Z0, G, names, other)
         gq = sensitivity_forcing(system, F, h, z, other, s)
         g = np.zeros(gq.shape[:2] + (P,))
         g[:, :, other] = gq
