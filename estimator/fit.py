@@ -21,8 +21,9 @@ from .errors import FitError, ParameterError, SpinfitError
 from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
+from .residuals import modes
 from .results import FitResult, channel_stats
-from .start import noise_floor, starting_values
+from .start import dominant_frequency, frequency_guess, noise_floor, starting_values
 from .vehicle import CHANNELS, FlightData
 
 _SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes (at least)
@@ -125,8 +126,6 @@ def missed_oscillation(result: FitResult, data: FlightData) -> str | None:
     fit has settled on another minimum (a vanished or unstable stiffness),
     or the data are dominated by something that is no rigid-body mode.
     """
-    from .residuals import modes
-    from .start import dominant_frequency
     f = dominant_frequency(data)
     if f is None or f == 0.0:
         return None
@@ -174,7 +173,6 @@ def better_fit(a: FitResult, b: FitResult | None) -> FitResult:
 
 def _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes=2):
     """A fit started from the rates' dominant frequency, with the state at rest."""
-    from .start import frequency_guess
     guess = {k: v for k, v in frequency_guess(data, params).items()
              if k in params.free_names and k not in keep}
     if "Cma" not in guess:
