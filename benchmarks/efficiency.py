@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 
 from _common import machine, table1_data  # noqa: E402
 from estimator.predict import predict  # noqa: E402
+from estimator.results import FitResult  # noqa: E402
 from estimator.vehicle import FlightData  # noqa: E402
 from service.table1 import COEFFICIENTS, fit_case  # noqa: E402
 
@@ -87,39 +88,32 @@ def rocket_coloured(seeds: int, phi=0.8, duration=1.0):
     from estimator.fit import fit
     from estimator.model import Model
     noise = np.array([0.01, 0.01, 0.1, 0.1])
-    data0, sim, true = simulated(("gyro_dynamics",), {"gyro_wn": 150.0, "gyro_zeta": 0.6}, duration=duration)
+    data0, sim, _ = simulated(("gyro_dynamics",), {"gyro_wn": 150.0, "gyro_zeta": 0.6}, duration=duration)
     model = Model(("gyro_dynamics",))
     params = model.default_parameters().fixed("gyro_wn", 150.0).fixed("gyro_zeta", 0.6)
     names = ("Cza", "Cma", "Cmq")
-    est, sig, sigc = [], [], []
-    for seed in range(seeds):
-        e = ar1_noise(sim.y.shape, noise, phi, 20_000 + seed)
-        r = fit(model, data0.with_y(sim.y_clean + e), params)
-        est.append([r.value(k) for k in names])
-        sig.append([r.sigma(k) for k in names])
-        sigc.append([r.sigma_coloured(k) for k in names])
-    est, sig, sigc = map(np.array, (est, sig, sigc))
-    scatter = est.std(axis=0, ddof=1)
-    print(f"\ncoloured noise (AR(1), {phi}), a {int(duration * 1000)}-sample rocket record, ML weights, {seeds} seeds")
-    print(f"{'':6}{'white sigma/scatter':>21}{'corrected sigma/scatter':>25}")
-    for i, k in enumerate(names):
-        print(f"{k:6}{sig[:, i].mean() / scatter[i]:21.3f}{sigc[:, i].mean() / scatter[i]:25.3f}")
+    results = [fit(model, data0.with_y(sim.y_clean + ar1_noise(sim.y.shape, noise, phi, 20_000 + seed)),
+                   params) for seed in range(seeds)]
+    print_coloured(f"coloured noise (AR(1), {phi}), a {int(duration * 1000)}-sample rocket record, "
+                   f"ML weights, {seeds} seeds", names, results)
 
 
 def run_coloured(seeds: int):
-    est, sig, sigc = [], [], []
-    sc = None
+    results = []
     for seed in range(seeds):
         sc, _ = table1_data(seed)
-        r = fit_case(sc, coloured(sc, seed), "instrument", weights=None)
-        est.append([r.value(k) for k in COEFFICIENTS])
-        sig.append([r.sigma(k) for k in COEFFICIENTS])
-        sigc.append([r.sigma_coloured(k) for k in COEFFICIENTS])
-    est, sig, sigc = map(np.array, (est, sig, sigc))
+        results.append(fit_case(sc, coloured(sc, seed), "instrument", weights=None))
+    print_coloured(f"coloured noise (AR(1), 0.8), ML weights, {seeds} seeds", COEFFICIENTS, results)
+
+
+def print_coloured(title, names, results):
+    """Per parameter, the white-noise and the coloured-noise sigmas over the empirical scatter."""
+    est, sig, sigc = (np.array([[get(r, k) for k in names] for r in results])
+                      for get in (FitResult.value, FitResult.sigma, FitResult.sigma_coloured))
     scatter = est.std(axis=0, ddof=1)
-    print(f"\ncoloured noise (AR(1), 0.8), ML weights, {seeds} seeds")
+    print(f"\n{title}")
     print(f"{'':6}{'white sigma/scatter':>21}{'corrected sigma/scatter':>25}")
-    for i, k in enumerate(COEFFICIENTS):
+    for i, k in enumerate(names):
         print(f"{k:6}{sig[:, i].mean() / scatter[i]:21.3f}{sigc[:, i].mean() / scatter[i]:25.3f}")
 
 
