@@ -46,9 +46,11 @@ def test_every_catalog_effect_is_covered():
     assert set(HIDDEN) | set(NOT_IDENTIFIABLE) == set(catalog.names())
 
 
-def _data(effect, values, config, seed=21, duration=0.5):
+def _data(effects, values, config, seed=21, duration=0.5):
+    """Simulate ``config`` with the hidden effect (a name) or effects (a tuple of names)."""
     vehicle, flight, truth, x0 = CONFIGS[config]
-    return simulated((effect,), values, vehicle=vehicle, flight=flight, truth=truth, x0=x0,
+    effects = (effects,) if isinstance(effects, str) else tuple(effects)
+    return simulated(effects, values, vehicle=vehicle, flight=flight, truth=truth, x0=x0,
                      duration=duration, noise=NOISE, seed=seed)
 
 
@@ -128,9 +130,7 @@ def test_a_complete_model_on_noisy_data_is_adequate(seed):
     effects = ("trim", "gyro_dynamics")
     values = {"Cm0": 0.003, "Cn0": -0.002, "gyro_wn": 150.0, "gyro_zeta": 0.6}
     config = ("rocket", "slow rocket")[seed % 2]
-    vehicle, flight, truth, x0 = CONFIGS[config]
-    data, _, _ = simulated(effects, values, vehicle=vehicle, flight=flight, truth=truth, x0=x0,
-                           duration=0.3, noise=NOISE, seed=100 + seed)
+    data, _, _ = _data(effects, values, config, seed=100 + seed, duration=0.3)
     d = diagnose(Model(effects), data)
     assert d.adequate, [(c.effect, round(c.delta_bic, 1)) for c in d.candidates[:3]]
     assert "the model is adequate" in d.summary
@@ -138,10 +138,9 @@ def test_a_complete_model_on_noisy_data_is_adequate(seed):
 
 @pytest.mark.slow
 def test_auto_finds_two_hidden_effects_one_after_the_other():
-    vehicle, flight, truth, x0 = CONFIGS["rocket"]
     values = {"gyro_wn": 140.0, "gyro_zeta": 0.65, "accel_bias_y": 0.4, "accel_bias_z": -0.3}
-    data, _, true = simulated(("gyro_dynamics", "accel_bias"), values, vehicle=vehicle, flight=flight,
-                              truth=truth, x0=x0, duration=0.4, noise=NOISE, seed=9)
+    data, _, _ = _data(("gyro_dynamics", "accel_bias"), values, "rocket", seed=9, duration=0.4)
+    truth = CONFIGS["rocket"][2]
     steps = auto(Model(()), data)
     assert [s.added for s in steps] == [None, "gyro_dynamics", "accel_bias"]
     rms = np.array([list(s.rms.values()) for s in steps])
@@ -228,10 +227,8 @@ def test_the_effect_that_removes_most_of_the_misfit_ranks_first():
     # a large gyro lag and a small trim (the bundled long flight's case): adding the lag alone
     # leaves the trim's structure behind (few independent residual samples), adding the trim alone
     # cleans its small share; the lag must still come first, as it explains far more
-    vehicle, flight, truth, x0 = CONFIGS["rocket"]
     values = {"gyro_wn": 150.0, "gyro_zeta": 0.6, "Cm0": 0.002, "Cn0": -0.0015}
-    data, _, _ = simulated(("gyro_dynamics", "trim"), values, vehicle=vehicle, flight=flight,
-                           truth=truth, x0=x0, duration=0.5, noise=NOISE, seed=5)
+    data, _, _ = _data(("gyro_dynamics", "trim"), values, "rocket", seed=5, duration=0.5)
     d = diagnose(Model(()), data)
     sig = [c for c in d.candidates if c.significant]
     assert sig[0].effect == "gyro_dynamics", [(c.effect, c.delta_bic, c.explained) for c in sig]
