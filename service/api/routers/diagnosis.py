@@ -72,12 +72,12 @@ def get_diagnosis(pipeline: Pipeline = Depends(get_pipeline),
         raise HTTPException(409, "no window fitted yet: nothing to diagnose")
     latest = recent[-1]
     model, _, _ = pipeline.worker.model_state()
-    deadline = None if budget is None else time.monotonic() + budget
     try:
         result = latest.fit
         refitted = result.model.effects != model.effects
         if refitted:
             result = fit(model, latest.data, parameters_for(model, result.parameters))
+        deadline = None if budget is None else time.monotonic() + budget   # for the candidates only
         answer = diagnose(model, latest.data, result=result, deadline=deadline)
     except SpinfitError as exc:
         raise HTTPException(409, f"diagnosis failed: {exc}") from None
