@@ -18,6 +18,7 @@ from scipy.optimize import least_squares
 
 from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
+from .gauss_newton import gauss_newton
 from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
@@ -202,7 +203,7 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
                                  if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
-                 kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma)
+                 kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma, warm=True)
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -224,8 +225,13 @@ def _interior(x, lo, hi):
 
 
 def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
-           tol: float = 1e-9, sigma=None) -> FitResult:
-    """One fit from ``params`` as given; ``sigma`` (4,) starts the ML noise passes."""
+           tol: float = 1e-9, sigma=None, warm: bool = False) -> FitResult:
+    """One fit from ``params`` as given; ``sigma`` (4,) starts the ML noise passes.
+
+    ``warm``: the start is next to the solution, so Gauss-Newton steps
+    (:mod:`estimator.gauss_newton`) come first, and ``least_squares`` only if
+    they do not converge inside the bounds.
+    """
     names = params.free_names
     P = len(names)
     lo, hi = params.bounds()
@@ -271,7 +277,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
         return outputs[key]
 
-    eager = model.linear and data.n * P <= 20000   # small problems: evaluate f and J together
+    eager = warm or (model.linear and data.n * P <= 20000)   # evaluate f and J together
     iterations = evaluations = passes = 0
     res = None
     settled = weights is not None
@@ -285,16 +291,24 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         def jac(v):
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
 
-        try:
-            with np.errstate(over="ignore", invalid="ignore"):   # a rejected trial step may overflow
-                res = least_squares(fun, x, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
-                                    ftol=tol, xtol=tol, gtol=tol, max_nfev=max_evaluations)
-        except ValueError as exc:
-            raise FitError(f"the model cannot be evaluated at the starting values ({exc}); "
-                           "give better guesses with --guess") from None
-        iterations += int(res.njev or 0)
-        evaluations += int(res.nfev)
-        x = res.x
+        res = None
+        if warm:   # next to the solution: plain Gauss-Newton steps, least_squares if they fail
+            with np.errstate(over="ignore", invalid="ignore"):
+                res = gauss_newton(lambda v: (fun(v), jac(v)), x, lo, hi)
+            iterations += res.njev
+            evaluations += res.nfev
+            x = res.x
+        if res is None or not res.converged:
+            try:
+                with np.errstate(over="ignore", invalid="ignore"):   # a rejected trial step may overflow
+                    res = least_squares(fun, x, jac=jac, bounds=(lo, hi), x_scale="jac", method="trf",
+                                        ftol=tol, xtol=tol, gtol=tol, max_nfev=max_evaluations)
+            except ValueError as exc:
+                raise FitError(f"the model cannot be evaluated at the starting values ({exc}); "
+                               "give better guesses with --guess") from None
+            iterations += int(res.njev or 0)
+            evaluations += int(res.nfev)
+            x = res.x
         if weights is not None:
             break
         e = evaluate(x).y - data.y
@@ -326,7 +340,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     at_bounds = [n for n, at in zip(names, near) if at]
     if at_bounds:
         warnings.append("at a bound: " + ", ".join(at_bounds))
-    converged = bool(res.status > 0 and np.all(np.isfinite(x)))
+    ok = res.converged if hasattr(res, "converged") else res.status > 0
+    converged = bool(ok and np.all(np.isfinite(x)))
     return FitResult(
         model=model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
         t=data.t, y=data.y,

@@ -18,6 +18,7 @@ which is how the estimator differentiates (complex step).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -118,6 +119,12 @@ def _split_scalar(v, Q):
     return float(np.real(a[0])), np.zeros(Q)
 
 
+def split_maps(maps, Q):
+    """``affine_maps`` as ``((A, dA), (b, db), (H, dH), (h, dh))``: values and
+    tangents ``(N, Q, ...)`` (``None`` without derivative directions)."""
+    return tuple(_split(m, Q) for m in maps)
+
+
 H_STEP = 1e-20
 """Complex-step size: derivatives are exact to rounding for any small step."""
 
@@ -137,9 +144,10 @@ class LinearSystem:
     p : mapping
         Complex-step parameter values (``(1+Q, 1, 1)`` arrays or floats).
     mid : tuple
-        ``affine_maps`` at the interval-mean conditions (for ``M``).
+        ``affine_maps`` at the interval-mean conditions (for ``M``), split
+        into values and tangents by :func:`split_maps`.
     sample : tuple
-        ``affine_maps`` at the sample conditions (for ``C``).
+        The same at the sample conditions (for ``C``).
     Q : int
         Number of derivative directions.
     """
@@ -147,10 +155,7 @@ class LinearSystem:
     def __init__(self, model: Model, layout: Layout, p, mid, sample, Q: int):
         self.layout = layout
         self.Q = Q
-        A, dA = _split(mid[0], Q)
-        b, db = _split(mid[1], Q)
-        H, dH = _split(mid[2], Q)
-        h, dh = _split(mid[3], Q)
+        (A, dA), (b, db), (H, dH), (h, dh) = mid
         K = A.shape[0]
         nz = layout.nz
         self.inst = []   # (y1 index, channel, group) for channels with dynamics
@@ -174,8 +179,7 @@ class LinearSystem:
         self.M = M
         self._mid = (dA, db, H, h, dH, dh)
 
-        Hs, dHs = _split(sample[2], Q)
-        hs, dhs = _split(sample[3], Q)
+        (Hs, dHs), (hs, dhs) = sample[2:]
         N = Hs.shape[0]
         C = np.zeros((N, 4, nz))
         bias0 = np.zeros(4)
@@ -274,7 +278,12 @@ def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):
     Z0[:, -1] = 1.0
     G = np.zeros((layout.nz, _N_X))
     G[:_N_X] = np.eye(_N_X)
-    xdot0 = np.einsum("dij,dj->di", A, x0) + b
+    if not layout.dynamic_groups:
+        return Z0, G
+    # the vectors every channel's row P_i meets: x0, x0', A b, b
+    A, b, H, h = (np.broadcast_to(m, (D,) + np.shape(m)[1:]) for m in (A, b, H, h))
+    xdot0 = (A @ x0[:, :, None])[:, :, 0] + b
+    vecs = np.stack((x0, xdot0, (A @ b[:, :, None])[:, :, 0], b), axis=2)      # (D, 4, 4)
     AA = A @ A
     eye = np.eye(_N_X)
     for g in layout.dynamic_groups:
@@ -287,15 +296,13 @@ def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):
         chans = list(GROUPS[g])
         # P K = W H_c  <=>  K^T P^T = W H_c^T, both channels of the group at once
         Pg = np.linalg.solve(np.swapaxes(K, -1, -2), W[:, None, None] * np.swapaxes(H[:, chans, :], 1, 2))
-        Ab = np.einsum("dij,dj->di", A, b)
-        for n, c in enumerate(chans):
-            P = Pg[:, :, n]
-            cc = h[:, c] - (np.einsum("di,di->d", P, Ab) + L * np.einsum("di,di->d", P, b)) / W
-            i = layout.slots[c]
-            Z0[:, i] = np.einsum("di,di->d", P, x0) + cc
-            Z0[:, i + 1] = np.einsum("di,di->d", P, xdot0) / wn
-            G[i] = P[0].real
-            G[i + 1] = (P[0] @ A[0]).real / wn[0].real
+        PV = np.swapaxes(Pg, 1, 2) @ vecs                          # (D, channels, 4)
+        cc = h[:, chans] - (PV[:, :, 2] + L[:, None] * PV[:, :, 3]) / W[:, None]
+        idx = np.array([layout.slots[c] for c in chans])
+        Z0[:, idx] = PV[:, :, 0] + cc
+        Z0[:, idx + 1] = PV[:, :, 1] / wn[:, None]
+        G[idx] = Pg[0].T.real
+        G[idx + 1] = (Pg[0].T @ A[0]).real / wn[0].real
     return Z0, G
 
 
@@ -303,10 +310,11 @@ def directional_values(pset: ParameterSet, theta: np.ndarray, cols, shape_tail=(
     """Parameter values with one complex-step direction per column in ``cols``.
 
     Returns a dict ``name -> value``; free values are arrays of shape
-    ``(1 + len(cols),) + shape_tail``, direction 0 unperturbed.
+    ``(1 + len(cols),) + shape_tail``, direction 0 unperturbed (real without
+    any direction).
     """
     D = 1 + len(cols)
-    th = np.repeat(np.asarray(theta, dtype=complex)[:, None], D, axis=1)
+    th = np.repeat(np.asarray(theta, dtype=complex if len(cols) else float)[:, None], D, axis=1)
     for d, c in enumerate(cols):
         th[c, d + 1] += 1j * H_STEP
     vals = pset.expand(th)
@@ -333,9 +341,16 @@ def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray
     return rho
 
 
+@lru_cache(maxsize=256)
+def _columns(names: tuple) -> np.ndarray:
+    out = np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
+    out.flags.writeable = False
+    return out
+
+
 def parameter_columns(names) -> np.ndarray:
     """Columns of ``names`` that are not initial states: the complex-step directions."""
-    return np.array([i for i, n in enumerate(names) if n not in STATE_NAMES], dtype=int)
+    return _columns(tuple(names))
 
 
 def initial_sensitivity(Z0: np.ndarray, G: np.ndarray, names, other: np.ndarray) -> np.ndarray:

@@ -21,26 +21,14 @@ from scipy.linalg import expm
 
 from .effects.base import Context
 from .linear import (Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
-                     initial_state, parameter_columns, x0_of)
+                     initial_state, parameter_columns, split_maps, x0_of)
 from .vehicle import GROUPS
-
-UNIFORM = 1e-9
-"""Largest relative spread of the sample intervals still taken as uniform sampling."""
-
-
-def constant_conditions(data) -> bool:
-    """``V``, ``qbar`` and ``p`` the same at every sample."""
-    return all(np.ptp(a) == 0 for a in (data.V, data.qbar, data.p))
-
 
 def applies(model, data) -> bool:
     """Constant ``V, qbar, p``, uniform sampling, a linear model without delays."""
     if not model.linear or data.n < 2 or any(model.delay(g) is not None for g in GROUPS):
         return False
-    if not constant_conditions(data):
-        return False
-    h = np.diff(data.t)
-    return bool(np.ptp(h) <= UNIFORM * h[0])
+    return data.constant_conditions and data.uniform_sampling
 
 
 def powers_applied(B: np.ndarray, X0: np.ndarray, n: int) -> np.ndarray:
@@ -78,7 +66,8 @@ def predict_constant(model, pset, data, theta, jacobian):
     vals = directional_values(pset, theta, cols)
     ctx = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None], data.p[:1, None, None])
     maps = affine_maps(model, vals, ctx)
-    system = LinearSystem(model, layout, vals, maps, maps, Q)
+    split = split_maps(maps, Q)
+    system = LinearSystem(model, layout, vals, split, split, Q)
     Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *(m[:, 0] for m in maps))
     h = float(data.t[1] - data.t[0])
     M = system.M[0]
@@ -99,7 +88,7 @@ def predict_constant(model, pset, data, theta, jacobian):
     B = expm(gen * h)
     # columns: [Z; S_1..S_Q] of the parameters, then dZ/dx0 per initial state (top block only)
     S0 = initial_sensitivity(Z0, G, names, other)
-    states = np.setdiff1d(np.arange(P), other)
+    states = np.array([i for i in range(P) if i not in set(other)], dtype=int)
     X0 = np.zeros((n_b, 1 + states.size))
     X0[:nz, 0] = Z0[0].real
     X0[nz:, 0] = S0[:, other].T.ravel()

@@ -28,7 +28,7 @@ from . import propagate
 from .errors import FitError
 from .effects.base import Context
 from .linear import (Layout, LinearSystem, affine_maps, directional_values, initial_state,
-                     sample_context, spectral_bound, x0_of)
+                     sample_context, spectral_bound, split_maps, x0_of)
 from .vehicle import FlightData
 
 MAX_ITERATIONS = 60
@@ -37,7 +37,7 @@ TOLERANCE = 1e-12
 
 def _system(model, layout, vals, ctx, x_ref, eps):
     """``M`` and ``C`` per sample (no interval averaging), about ``x_ref`` or zero."""
-    maps = affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps)
+    maps = split_maps(affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps), 0)
     return LinearSystem(model, layout, vals, maps, maps, 0)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from . import lti, propagate
 from .effects.base import Context
 from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
-                     initial_state, parameter_columns, sample_context, spectral_bound, x0_of)
+                     initial_state, parameter_columns, sample_context, spectral_bound, split_maps, x0_of)
 from .model import Model
 from .parameters import ParameterSet
 from .vehicle import GROUPS, FlightData
@@ -182,7 +182,76 @@ KNOT_CHANGE = 2e-3
 """Relative change of the system matrix between the knots of the sensitivity forcing."""
 
 
-def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
+def knot_intervals(F: np.ndarray) -> np.ndarray:
+    """The intervals where a row of ``F`` has changed by ``KNOT_CHANGE`` since the
+    last such interval (each row on its own scale), the first and the last included."""
+    K = F.shape[0]
+    rows = np.maximum(np.linalg.norm(F[:-1], axis=2), 1e-300)
+    step = np.max(np.linalg.norm(np.diff(F, axis=0), axis=2) / rows, axis=1, initial=0.0)
+    walk = np.concatenate(([0.0], np.cumsum(step)))
+    return np.unique(np.concatenate(([0], np.searchsorted(walk, np.arange(0.0, walk[-1], KNOT_CHANGE)),
+                                     [K - 1])))
+
+
+def _mean(pair):
+    """Interval means of a sample-wise ``(value, tangent)`` pair (second order)."""
+    v, d = pair
+    return 0.5 * (v[:-1] + v[1:]), None if d is None else 0.5 * (d[:-1] + d[1:])
+
+
+def _interpolated(d: np.ndarray, j: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Tangents known at some samples, linear between them: ``(1 - w) d[j] + w d[j + 1]``."""
+    w = w.reshape(w.shape + (1,) * (d.ndim - 1))
+    return d[j] * (1.0 - w) + d[j + 1] * w
+
+
+def _maps(model, data, vals, Q, pset, theta, x_ref, h):
+    """The system's maps: interval means and samples as ``(value, tangent)`` pairs,
+    the first sample's complex-step maps, and the knots of the sensitivity forcing.
+
+    The values are exact at every sample.  Without a linearisation point the
+    tangents (they enter the Jacobian only) are evaluated at the samples
+    bounding the knot intervals and interpolated linearly between them,
+    where the system changes by less than ``KNOT_CHANGE``: that saves the
+    complex-step evaluation of every sample in every direction.
+    """
+    N = data.n
+    if x_ref is None and data.constant_conditions:   # the same system at every sample: once
+        ctx1 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None], data.p[:1, None, None])
+        maps = affine_maps(model, vals, ctx1)
+        one = split_maps(maps, Q)
+        sample = tuple((np.broadcast_to(v, (N,) + v.shape[1:]),
+                        None if d is None else np.broadcast_to(d, (N,) + d.shape[1:])) for v, d in one)
+        mid = tuple((v[:-1], None if d is None else d[:-1]) for v, d in sample)
+        return mid, sample, [m[:, 0] for m in maps], None
+    ctx = sample_context(data)
+    if x_ref is not None or Q == 0:
+        eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
+        maps = affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps)
+        sample = split_maps(maps, Q)
+        return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
+    value = split_maps(affine_maps(model, directional_values(pset, theta, []), ctx), 0)
+    # knots where a row of [A b; H h] h (vehicle, instrument inputs, direct outputs) changes
+    (A, _), (b, _), (H, _), (hh, _) = (_mean(p) for p in value)
+    rows = np.concatenate((np.concatenate((A, b[:, :, None]), axis=2),
+                           np.concatenate((H, hh[:, :, None]), axis=2)), axis=1)
+    knots = knot_intervals(rows * h[:, None, None])
+    at = np.unique(np.concatenate(([0, N - 1], knots, knots + 1)))
+    if 2 * at.size > N:                  # the conditions vary too fast: every sample
+        maps = affine_maps(model, vals, ctx)
+        sample = split_maps(maps, Q)
+        return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
+    ctx_at = Context(data.vehicle, data.V[None, at, None], data.qbar[None, at, None], data.p[None, at, None])
+    maps = affine_maps(model, vals, ctx_at)
+    tangents = [d for _, d in split_maps(maps, Q)]
+    i = np.arange(N)                     # sample i lies between at[j] and at[j + 1]
+    j = np.clip(np.searchsorted(at, i, side="right") - 1, 0, at.size - 2)
+    w = (i - at[j]) / (at[j + 1] - at[j])
+    sample = tuple((v, None if d is None else _interpolated(d, j, w)) for (v, _), d in zip(value, tangents))
+    return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], knots
+
+
+def sensitivity_forcing(system, F, h, z, other, s, knots=None) -> np.ndarray:
     """``g[k] = L(F[k], dF[k]) z[k]``, the parameters' forcing of the sensitivities.
 
     The Frechet derivatives are formed as matrices at knots, wherever a row
@@ -199,12 +268,7 @@ def sensitivity_forcing(system, F, h, z, other, s) -> np.ndarray:
     """
     K, nz, _ = F.shape
     Q = len(other)
-    # the largest relative change of any row of F (each row on its own scale)
-    rows = np.maximum(np.linalg.norm(F[:-1], axis=2), 1e-300)
-    step = np.max(np.linalg.norm(np.diff(F, axis=0), axis=2) / rows, axis=1)
-    walk = np.concatenate(([0.0], np.cumsum(step)))
-    knots = np.unique(np.concatenate(([0], np.searchsorted(walk, np.arange(0.0, walk[-1], KNOT_CHANGE)),
-                                      [K - 1])))
+    knots = knot_intervals(F) if knots is None else knots
     # a knot costs about nz times a sample's Taylor pass, but sub-steps multiply only the latter
     terms = 14
     smax = int(s.max()) if s.size else 0
@@ -262,20 +326,10 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     cols = other if jacobian else np.array([], dtype=int)
     Q = len(cols)
     vals = directional_values(pset, theta, cols)
-    eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
-    constant = x_ref is None and lti.constant_conditions(data)
-    if constant:   # the same system at every sample: build it once
-        ctx1 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None],
-                       data.p[:1, None, None])
-        sample = tuple(np.broadcast_to(m, m.shape[:1] + (data.n,) + m.shape[2:])
-                       for m in affine_maps(model, vals, ctx1))
-    else:
-        sample = affine_maps(model, vals, ctx_s, None if x_ref is None else x_ref[None], eps)
-    mid = tuple(0.5 * (m[:, :-1] + m[:, 1:]) for m in sample)   # interval mean, 2nd order
+    mid, sample, maps0, knots = _maps(model, data, vals, Q, pset, theta, x_ref, h)
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
     # first sample: instruments in steady state; Z0 is affine in the state
-    maps0 = [m[:, 0] for m in sample]
     Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *maps0)
 
     M = system.M
@@ -288,7 +342,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     S = None
     if jacobian:
         S0 = initial_sensitivity(Z0, G, names, other)
-        gq = sensitivity_forcing(system, F, h, z, other, s)
+        gq = sensitivity_forcing(system, F, h, z, other, s, knots)
         g = np.zeros(gq.shape[:2] + (P,))
         g[:, :, other] = gq
         S = propagate.recur_affine(Phi, g, S0)

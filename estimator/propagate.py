@@ -48,20 +48,37 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
         return _expm(F[0])[None]                    # one matrix: Pade with scaling and squaring
     if np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
         return np.broadcast_to(_expm(F[0]), F.shape).copy()   # constant conditions
-    scale = np.ldexp(1.0, -s)[:, None, None]
-    f = F * scale
-    out = np.broadcast_to(np.eye(n), F.shape).copy()
-    term = out.copy()
-    for k in range(1, _MAX_TERMS):
-        term = term @ f / k
-        out += term
-        if np.max(np.abs(term)) <= _TOL * np.max(np.abs(out)):
-            break
+    f = F * np.ldexp(1.0, -s)[:, None, None]
+    m = taylor_degree(float(np.max(np.abs(f).sum(axis=1))))
+    eye = np.eye(n)
+    out = eye + f / m                     # Horner: I + f (I + f/2 (... (I + f/m)))
+    for k in range(m - 1, 0, -1):
+        out = (f @ out) / k
+        out += eye
     smax = int(s.max()) if K else 0
     for i in range(smax):
         sel = s > i
-        out[sel] = out[sel] @ out[sel]
+        if sel.all():
+            out = out @ out
+        else:
+            out[sel] = out[sel] @ out[sel]
     return out
+
+
+def taylor_degree(theta: float) -> int:
+    """Terms of the exponential's Taylor series for matrices of 1-norm up to ``theta``.
+
+    The remainder after ``m`` terms is at most ``theta^(m+1)/(m+1)! e^theta``,
+    and ``|expm(f)| >= e^-theta``: ``m`` is the smallest degree that brings their
+    ratio below ``_TOL`` (at most ``_MAX_TERMS``).
+    """
+    term, m = 1.0, 0
+    while m < _MAX_TERMS:
+        m += 1
+        term *= theta / m
+        if term * theta / (m + 1) * np.exp(2.0 * theta) <= _TOL:
+            break
+    return max(m, 1)
 
 
 def phi_batch(F: np.ndarray, s: np.ndarray):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from functools import cached_property
 from typing import Mapping
 
 import numpy as np
@@ -15,6 +16,9 @@ CHANNELS = ("q", "r", "ay", "az")
 CHANNEL_UNITS = {"q": "rad/s", "r": "rad/s", "ay": "m/s^2", "az": "m/s^2"}
 
 GROUPS = {"gyro": (0, 1), "accel": (2, 3)}
+
+UNIFORM = 1e-9
+"""Largest relative spread of the sample intervals still taken as uniform sampling."""
 """Instrument groups and the channel indices they own."""
 
 
@@ -155,6 +159,17 @@ class FlightData:
     @property
     def n(self) -> int:
         return self.t.size
+
+    @cached_property
+    def constant_conditions(self) -> bool:
+        """``V``, ``qbar`` and ``p`` the same at every sample."""
+        return all(np.ptp(a) == 0 for a in (self.V, self.qbar, self.p))
+
+    @cached_property
+    def uniform_sampling(self) -> bool:
+        """Sample intervals equal to ``UNIFORM`` of their size."""
+        h = np.diff(self.t)
+        return bool(np.ptp(h) <= UNIFORM * h[0])
 
     def span(self, start: float | None = None, end: float | None = None) -> "FlightData":
         """The samples with ``start <= t <= end``."""

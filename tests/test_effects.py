@@ -168,3 +168,21 @@ def test_the_test_values_are_physically_plausible_and_a_too_slow_instrument_is_n
         why = cls.implausible({**values, cls.wn: 40.0}, fast_omega=100.0)
         assert why is not None and cls.wn in why
         assert cls.implausible({**values, cls.wn: 60.0}, fast_omega=100.0) is None
+
+
+def test_tangents_interpolated_between_knots_give_the_every_sample_jacobian(monkeypatch):
+    # time-varying conditions: the tangents are evaluated where the system has changed by
+    # KNOT_CHANGE and interpolated between; the values stay exact at every sample
+    from estimator import predict as predict_module
+    effects = ("trim", "accel_lever_arm", "gyro_dynamics", "accel_scale", "accel_bias")
+    values = {k: v for e in effects for k, v in TRUE_VALUES[e].items()}
+    data, _, true = simulated(effects, values, duration=0.3)
+    model = Model(effects)
+    ps = at_truth(model, true)
+    knots = predict(model, ps, data)
+    monkeypatch.setattr(predict_module, "knot_intervals", lambda F: np.arange(F.shape[0]))  # every one
+    every = predict(model, ps, data)
+    assert np.abs(knots.y - every.y).max() <= 1e-13 * np.abs(every.y).max()
+    scale = np.abs(every.jac).max(axis=(0, 1))
+    err = (np.abs(knots.jac - every.jac).max(axis=(0, 1)) / scale).max()
+    assert 0 < err < 1e-5, err

@@ -1,0 +1,97 @@
+"""Gauss-Newton steps for warm starts: the least-squares solution, found in few evaluations."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from estimator.fit import refit
+from estimator.gauss_newton import STEP_TOL, gauss_newton
+from estimator.vehicle import FlightData
+from service.table1 import fit_case, load_table1
+
+T = np.linspace(0.0, 2.0, 200)
+TRUTH = np.array([3.0, 1.7, 0.4])          # a damped oscillation: amplitude, decay, frequency / 2 pi
+SIGMA = 0.05
+
+
+def _model(x):
+    a, b, f = x
+    return a * np.exp(-b * T) * np.cos(2 * np.pi * f * T)
+
+
+def _problem(seed):
+    y = _model(TRUTH) + SIGMA * np.random.default_rng(seed).normal(size=T.size)
+
+    def fun(x):
+        return (_model(x) - y) / SIGMA
+
+    def jac(x):
+        a, b, f = x
+        e, c, s = np.exp(-b * T), np.cos(2 * np.pi * f * T), np.sin(2 * np.pi * f * T)
+        return np.column_stack((e * c, -a * T * e * c, -a * e * s * 2 * np.pi * T)) / SIGMA
+
+    return fun, jac
+
+
+def test_from_near_the_solution_it_stops_within_a_hundredth_of_a_sigma_of_least_squares():
+    fun, jac = _problem(3)
+    ref = least_squares(fun, TRUTH, jac=jac, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    sigma = np.sqrt(np.diag(np.linalg.inv(ref.jac.T @ ref.jac)))
+    start = ref.x + np.array([2.0, -2.0, 1.5]) * sigma           # a couple of sigmas away
+    lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
+    out = gauss_newton(lambda x: (fun(x), jac(x)), start, lo, hi)
+    assert out.converged, out.message
+    assert out.nfev <= 4, out.nfev
+    assert np.all(np.abs(out.x - ref.x) <= STEP_TOL * sigma), (out.x - ref.x) / sigma
+    assert out.cost == pytest.approx(0.5 * np.sum(fun(out.x) ** 2), rel=1e-12)
+
+
+def test_a_step_across_a_bound_ends_unconverged_inside_the_bounds():
+    fun, jac = _problem(4)
+    lo = np.array([0.0, 0.0, 0.0])
+    hi = np.array([10.0, 1.5, 1.0])                               # the decay's solution lies beyond 1.5
+    out = gauss_newton(lambda x: (fun(x), jac(x)), np.array([3.0, 1.45, 0.4]), lo, hi)
+    assert not out.converged and "bounds" in out.message
+    assert np.all((out.x >= lo) & (out.x <= hi))
+
+
+def test_an_uphill_start_ends_unconverged_at_the_best_point_seen():
+    fun, jac = _problem(5)
+    start = np.array([3.0, 1.7, 1.9])                            # far off in frequency: steps go uphill
+    out = gauss_newton(lambda x: (fun(x), jac(x)), start, np.full(3, -np.inf), np.full(3, np.inf),
+                       max_evaluations=6)
+    best_seen = 0.5 * np.sum(fun(start) ** 2)
+    assert out.cost <= best_seen
+    if not out.converged:
+        assert out.message in ("no step lowers the cost", "evaluation limit reached")
+
+
+def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
+    sc = load_table1()
+    fits = []
+    for seed in (0, 1):
+        sim = sc.run(seed=seed, noisy=True)
+        data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+        fits.append((data, fit_case(sc, data, "instrument")))
+    (_, previous), (data, cold) = fits
+    warm = refit(previous, data, weights=sc.fit["weights"])
+    assert warm.converged and "sigma" in warm.message, warm.message
+    assert warm.evaluations <= 3 < cold.evaluations, (warm.evaluations, cold.evaluations)
+    for n in cold.free_names:
+        assert abs(warm.value(n) - cold.value(n)) <= 2 * STEP_TOL * cold.sigma(n), n
+        assert abs(warm.sigma(n) / cold.sigma(n) - 1) < 1e-3, n
+
+
+def test_a_refit_from_a_collapsed_start_falls_back_to_the_trust_region_and_converges():
+    sc = load_table1()
+    sim = sc.run(seed=2, noisy=True)
+    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    cold = fit_case(sc, data, "instrument")
+    bad = cold.parameters.with_values({"Cma": -0.02, "Cza": -0.02})
+    warm = refit(replace(cold, parameters=bad), data, weights=sc.fit["weights"])
+    assert warm.converged and "termination condition" in warm.message, warm.message   # least_squares'
+    assert warm.evaluations > 3
+    for n in ("Cma", "Cza", "Cm0", "Cn0"):
+        assert abs(warm.value(n) - cold.value(n)) <= 0.05 * cold.sigma(n), n
