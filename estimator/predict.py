@@ -284,30 +284,16 @@ def sensitivity_forcing(system, F, h, z, other, s, knots=None) -> np.ndarray:
         L = np.broadcast_to(L1, (knots.size,) + L1.shape[1:])
     else:
         _, L = propagate.frechet_batch(F[knots], E, s[knots])                  # (knots, Q, nz, nz)
-    # hat-function interpolation: each knot's matrix applied to the samples around it
-    zk = z[:-1]
-    out = np.zeros((K, Q * nz))
-    Lm = L.reshape(knots.size, Q * nz, nz)                  # rows (q, i)
-    edges = np.concatenate(([knots[0]], knots, [knots[-1]]))
-    for i, kn in enumerate(knots):
-        lo, hi = edges[i], edges[i + 2]
-        idx = np.arange(lo, hi + 1)
-        if idx.size == 0:
-            continue
-        wgt = np.ones(idx.size)
-        if kn > lo:
-            left = idx < kn
-            wgt[left] = (idx[left] - lo) / (kn - lo)
-        if hi > kn:
-            right = idx > kn
-            wgt[right] = (hi - idx[right]) / (hi - kn)
-        if i == 0:
-            wgt[idx < kn] = 1.0
-        if i == knots.size - 1:
-            wgt[idx > kn] = 1.0
-        keep = wgt > 0
-        idx, wgt = idx[keep], wgt[keep]
-        out[idx] += wgt[:, None] * (zk[idx] @ Lm[i].T)
+    # linear interpolation between knots: each knot's matrices applied to every state, blended
+    Lm = L.reshape(knots.size * Q * nz, nz)                 # rows (knot, q, i)
+    Y = (z[:-1] @ Lm.T).reshape(K, knots.size, Q * nz)
+    if knots.size == 1:
+        out = Y[:, 0]
+    else:
+        i = np.arange(K)
+        j = np.clip(np.searchsorted(knots, i, side="right") - 1, 0, knots.size - 2)
+        w = ((i - knots[j]) / (knots[j + 1] - knots[j]))[:, None]
+        out = (1.0 - w) * Y[i, j] + w * Y[i, j + 1]
     return out.reshape(K, Q, nz).transpose(0, 2, 1)
 
 

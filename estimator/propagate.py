@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import expm as _expm
+from scipy.linalg import matrix_balance
 
 _TOL = 1e-17     # state: to rounding
 _DTOL = 1e-14    # sensitivities: far below anything a fit or a covariance can notice
@@ -48,13 +49,9 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
         return _expm(F[0])[None]                    # one matrix: Pade with scaling and squaring
     if np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
         return np.broadcast_to(_expm(F[0]), F.shape).copy()   # constant conditions
-    f = F * np.ldexp(1.0, -s)[:, None, None]
-    m = taylor_degree(float(np.max(np.abs(f).sum(axis=1))))
-    eye = np.eye(n)
-    out = eye + f / m                     # Horner: I + f (I + f/2 (... (I + f/m)))
-    for k in range(m - 1, 0, -1):
-        out = (f @ out) / k
-        out += eye
+    d = balancing(F[0])
+    f = F * (np.ldexp(1.0, -s)[:, None, None] * (d[None, :] / d[:, None]))    # D^-1 F D / 2**s
+    out = taylor_batch(f, taylor_degree(float(np.max(np.abs(f).sum(axis=1)))))
     smax = int(s.max()) if K else 0
     for i in range(smax):
         sel = s > i
@@ -62,6 +59,45 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
             out = out @ out
         else:
             out[sel] = out[sel] @ out[sel]
+    return out * (d[:, None] / d[None, :])
+
+
+def balancing(F0: np.ndarray) -> np.ndarray:
+    """Diagonal ``d`` (powers of 2) with ``D^-1 F0 D`` balanced (LAPACK ``gebal``).
+
+    The state mixes m/s and rad/s, so ``F`` has entries near ``V h`` beside
+    ones near ``h``; balanced, its norm falls to near its spectral radius
+    and the series needs fewer terms.  ``expm(F) = D expm(D^-1 F D) D^-1``
+    exactly: the scaling by powers of 2 loses nothing.
+    """
+    if not np.all(np.isfinite(F0)):
+        return np.ones(F0.shape[-1])
+    return matrix_balance(F0, permute=False, separate=True)[1][0]
+
+
+def taylor_batch(f: np.ndarray, m: int) -> np.ndarray:
+    """``sum_k f^k / k!`` to degree ``m`` for a stack of matrices (Paterson-Stockmeyer).
+
+    With ``p = ceil(sqrt(m))`` the powers ``f^0 .. f^p`` are formed once and the
+    series is a polynomial in ``f^p`` whose coefficients are combinations of
+    them: ``p - 1 + m // p`` matrix products instead of ``m``.
+    """
+    n = f.shape[-1]
+    p = max(1, int(np.ceil(np.sqrt(m))))
+    powers = [np.broadcast_to(np.eye(n), f.shape), f]
+    for _ in range(2, p + 1):
+        powers.append(powers[-1] @ f)
+    low = np.stack(powers[:p])                         # (p, K, n, n)
+    c = 1.0 / np.cumprod(np.concatenate(([1.0], np.arange(1.0, m + 1))))   # 1/k!, k = 0..m
+
+    def block(j):
+        coef = c[j * p:(j + 1) * p]
+        return np.tensordot(coef, low[:coef.size], axes=1)
+
+    r = m // p
+    out = block(r)
+    for j in range(r - 1, -1, -1):
+        out = powers[p] @ out + block(j)
     return out
 
 
@@ -210,27 +246,31 @@ def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
         return (_expm(F[0]) if Q == 0 else X[:n, :n])[None], L
     s = np.zeros(F.shape[0], dtype=int) if s is None else s
     scale = np.ldexp(1.0, -s)
-    f = F * scale[:, None, None]
-    e = E * scale[:, None, None, None]
+    d = balancing(F[0])
+    bal = d[None, :] / d[:, None]                        # D^-1 X D, elementwise
+    f = F * (scale[:, None, None] * bal)
+    e = E * (scale[:, None, None, None] * bal)
     T = np.broadcast_to(np.eye(F.shape[-1]), F.shape).copy()      # f^(n-1)/(n-1)!
     expf = T.copy()
     Y = np.zeros(E.shape)
     total = np.zeros(E.shape)
     fq = f[:, None]
-    for k in range(1, _MAX_TERMS):
-        Y = (fq @ Y + e @ T[:, None]) / k
-        T = T @ f / k
+    # the derivative's series trails the exponential's by one power: one term more
+    for k in range(1, taylor_degree(float(np.max(np.abs(f).sum(axis=1)))) + 2):
+        Y = fq @ Y
+        Y += e @ T[:, None]
+        Y /= k
+        T = T @ f
+        T /= k
         expf += T
         total += Y
-        if np.max(np.abs(Y)) <= _DTOL * np.max(np.abs(total)) and \
-                np.max(np.abs(T)) <= _TOL * np.max(np.abs(expf)):
-            break
     for i in range(int(s.max()) if s.size else 0):
         sel = s > i
         X, Lx = expf[sel], total[sel]
         total[sel] = X[:, None] @ Lx + Lx @ X[:, None]
         expf[sel] = X @ X
-    return expf, total
+    unbal = d[:, None] / d[None, :]
+    return expf * unbal, total * unbal
 
 
 def recur(Phi: np.ndarray, z0: np.ndarray) -> np.ndarray:

@@ -28,6 +28,7 @@ import os
 import socket
 import sys
 import threading
+import time
 import uuid
 from collections import deque
 from urllib.parse import urlsplit
@@ -47,6 +48,29 @@ COLORS = {"measured": (150, 150, 150), "model": (255, 140, 0), "residual": (220,
 
 class RerunTargetError(SpinfitError, ValueError):
     """A ``--rerun`` value that is not one of the forms understood."""
+
+
+FLUSH_SECONDS = 0.1
+"""Wall seconds between sends to the stream: a viewer redraws at 10 Hz, and a
+send costs far more than the values it carries."""
+
+
+class _Windows(list):
+    """Queued window results ``(result, skipped)``, logged by :meth:`RerunSink._log_windows`."""
+
+    def __call__(self, sink: "RerunSink") -> None:
+        sink._log_windows(self)
+
+
+def _batched(items):
+    """Queue items in order, runs of consecutive windows merged into one."""
+    out = []
+    for what in items:
+        if isinstance(what, _Windows) and out and isinstance(out[-1], _Windows):
+            out[-1].extend(what)
+        else:
+            out.append(what)
+    return out
 
 
 def parse_target(text: str) -> tuple[str, str | None]:
@@ -197,19 +221,26 @@ class RerunSink:
             self._cond.notify()
 
     def _run(self) -> None:
+        last = -np.inf
         while True:
             with self._cond:
                 while not self._queue:
                     self._cond.wait()
-                what = self._queue.popleft()
-            if what is None:
-                return
-            if self.rec is None:
-                continue
-            try:
-                what()
-            except Exception as exc:   # a viewer gone or a sink broken: the service goes on without it
-                self._fall_back(f"Rerun stream failed ({type(exc).__name__}: {exc}); Rerun is off")
+                # at most one send per FLUSH_SECONDS: the windows that arrive meanwhile go out together
+                while None not in self._queue and time.monotonic() - last < FLUSH_SECONDS:
+                    self._cond.wait(FLUSH_SECONDS - (time.monotonic() - last))
+                items = list(self._queue)
+                self._queue.clear()
+            last = time.monotonic()
+            for what in _batched(items):
+                if what is None:
+                    return
+                if self.rec is None:
+                    continue
+                try:
+                    what(self) if isinstance(what, _Windows) else what()
+                except Exception as exc:   # a viewer gone or a sink broken: the service goes on without it
+                    self._fall_back(f"Rerun stream failed ({type(exc).__name__}: {exc}); Rerun is off")
 
     # -- styling ----------------------------------------------------------------
     def _static_styles(self) -> None:
@@ -250,43 +281,76 @@ class RerunSink:
     def log_window(self, result, skipped: int = 0) -> None:
         """One window result (:class:`service.worker.WindowResult` with its fit)."""
         if result.fit is not None:
-            self._put(lambda: self._log_window(result, skipped))
+            self._put(_Windows([(result, skipped)]))
 
-    def _log_window(self, result, skipped: int) -> None:
+    def _log_windows(self, batch) -> None:
+        """Windows queued together: their new samples and their scalars, one call per series.
+
+        A call costs far more than the values it carries, so when the worker
+        runs ahead of the sink the windows waiting are sent as columns.
+        """
         rr = self._rr
         rec = self.rec
-        fit = result.fit
-        new = fit.t > self._logged_until + 1e-7
-        if new.any():
-            t = fit.t[new]
+        parts = []
+        for result, _ in batch:
+            fit = result.fit
+            new = fit.t > self._logged_until + 1e-7
+            if new.any():
+                parts.append((fit.t[new], fit.y[new], fit.prediction[new], fit.residuals[new]))
+                self._logged_until = float(fit.t[new][-1])
+        if parts:
+            t, y, model, residual = (np.concatenate(a) for a in zip(*parts))
             index = [rr.TimeColumn(TIMELINE, duration=t)]
             for c, name in enumerate(CHANNELS):
-                for kind, values in (("measured", fit.y[new, c]), ("model", fit.prediction[new, c]),
-                                     ("residual", fit.residuals[new, c])):
+                for kind, values in (("measured", y[:, c]), ("model", model[:, c]), ("residual", residual[:, c])):
                     rec.send_columns(f"channels/{name}/{kind}", indexes=index,
                                      columns=rr.Scalars.columns(scalars=values))
-            self._logged_until = float(t[-1])
-        rec.set_time(TIMELINE, duration=0.5 * (result.t_start + result.t_end))
+        series: dict[str, tuple[list, list]] = {}
+        for result, skipped in batch:
+            for name in self._scalars(result, skipped, series):
+                self._style_coefficient(name)
+        if len(batch) == 1:
+            rec.set_time(TIMELINE, duration=0.5 * (batch[0][0].t_start + batch[0][0].t_end))
+            for path, (_, values) in series.items():
+                rec.log(path, rr.Scalars(values[0]))
+        else:
+            for path, (times, values) in series.items():
+                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                                 columns=rr.Scalars.columns(scalars=values))
+        self.windows += len(batch)
+
+    @staticmethod
+    def _scalars(result, skipped: int, series: dict) -> list[str]:
+        """Add a window's scalars to ``series`` (path -> times, values); the coefficients logged."""
+        t = 0.5 * (result.t_start + result.t_end)
+        fit = result.fit
+
+        def add(path, value):
+            times, values = series.setdefault(path, ([], []))
+            times.append(t)
+            values.append(float(value))
+
+        names = []
         for name, p in result.summary["parameters"].items():
             if not p["free"] or name in STATE_NAMES or p["value"] is None:
                 continue
-            self._style_coefficient(name)
-            rec.log(f"coefficients/{name}/value", rr.Scalars(p["value"]))
+            names.append(name)
+            add(f"coefficients/{name}/value", p["value"])
             if p["sigma"] is not None:
-                rec.log(f"coefficients/{name}/upper", rr.Scalars(p["value"] + p["sigma"]))
-                rec.log(f"coefficients/{name}/lower", rr.Scalars(p["value"] - p["sigma"]))
+                add(f"coefficients/{name}/upper", p["value"] + p["sigma"])
+                add(f"coefficients/{name}/lower", p["value"] - p["sigma"])
         for key in ("V", "qbar", "p"):
-            rec.log(f"flight/{key}", rr.Scalars(getattr(result, key)))
+            add(f"flight/{key}", getattr(result, key))
         for name, ch in result.summary["channels"].items():
             if ch["rms"] is not None:
-                rec.log(f"fit/rms/{name}", rr.Scalars(ch["rms"]))
+                add(f"fit/rms/{name}", ch["rms"])
             if ch["fit_percent"] is not None:
-                rec.log(f"fit/fit_percent/{name}", rr.Scalars(ch["fit_percent"]))
-        rec.log("fit/seconds", rr.Scalars(fit.fit_seconds))
-        rec.log("fit/iterations", rr.Scalars(float(fit.iterations)))
-        rec.log("fit/converged", rr.Scalars(1.0 if fit.converged else 0.0))
-        rec.log("fit/skipped", rr.Scalars(float(skipped)))
-        self.windows += 1
+                add(f"fit/fit_percent/{name}", ch["fit_percent"])
+        add("fit/seconds", fit.fit_seconds)
+        add("fit/iterations", fit.iterations)
+        add("fit/converged", 1.0 if fit.converged else 0.0)
+        add("fit/skipped", skipped)
+        return names
 
     def close(self, timeout: float = 10.0) -> None:
         """Log what is queued, flush, and end the stream (writes the ``.rrd`` footer)."""

@@ -272,3 +272,37 @@ def test_a_replay_is_read_to_its_end_before_the_last_windows_are_fitted(tmp_path
         assert np.allclose(np.diff(starts), 0.1)
     finally:
         pipe.stop()
+
+
+def test_windows_that_reach_the_rerun_sink_together_are_logged_as_columns(flight, tmp_path):
+    import rerun
+    rec, frames, truth = flight
+    w = make_worker(max_backlog=100)
+    try:
+        w.add_frames(frames)
+        w.finish_input()
+        assert w.wait_idle(60)
+        results = w.recent()
+    finally:
+        w.stop()
+    sink = RerunSink(f"save:{tmp_path / 'b.rrd'}")
+    for r in results:                         # a burst: well inside one FLUSH_SECONDS
+        sink.log_window(r, skipped=0)
+    sink.close()
+    assert sink.windows == len(results) == 5 and sink.dropped == 0
+    series, rows = {}, {}
+    for chunk in rerun.chunk.RrdReader(tmp_path / "b.rrd").stream():
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names or "telemetry_time" not in batch.schema.names:
+            continue
+        t = batch.column("telemetry_time").cast("int64").to_numpy() * 1e-9
+        v = np.array([x[0] for x in batch.column("Scalars:scalars").to_pylist()])
+        series.setdefault(chunk.entity_path, []).append((t, v))
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + 1
+    t, v = (np.concatenate(a) for a in zip(*series["/coefficients/Cma/value"]))
+    assert rows["/coefficients/Cma/value"] == 1                     # one send for the five windows
+    np.testing.assert_allclose(t, [(r.t_start + r.t_end) / 2 for r in results], atol=1e-9)
+    np.testing.assert_allclose(v, [r.value("Cma") for r in results], rtol=1e-12)
+    t, y = (np.concatenate(a) for a in zip(*series["/channels/q/measured"]))
+    covered = rec.imu_t[rec.imu_t <= results[-1].t_end + 1e-9]
+    np.testing.assert_allclose(np.sort(t), covered, atol=1e-9)       # every sample once
