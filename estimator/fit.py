@@ -1,4 +1,5 @@
-"""Output-error fit: ``scipy.optimize.least_squares`` on the exact model.
+"""Output-error fit of the exact model: Gauss-Newton steps (:mod:`estimator.gauss_newton`),
+``scipy.optimize.least_squares`` where they do not converge inside the bounds.
 
 Weighting is maximum likelihood by default: the per-channel noise variances
 are estimated from the residuals and the fit is repeated until they settle,
@@ -102,7 +103,7 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
                 first = better_fit(first, _from_frequency(ideal, data, parameters_for(ideal, params),
                                                           weights, max_evaluations, keep))
             params = params.with_values(_clip(params, _movable(params, first, keep)))
-    result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings)
+    result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings, newton_first=True)
     missed = missed_oscillation(result, data)
     if guess and (degenerate(result, data) or missed):
         retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
@@ -203,7 +204,8 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
                                  if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
-                 kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma, warm=True)
+                 kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma,
+                 newton_first=True)
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -225,12 +227,12 @@ def _interior(x, lo, hi):
 
 
 def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
-           tol: float = 1e-9, sigma=None, warm: bool = False) -> FitResult:
+           tol: float = 1e-9, sigma=None, newton_first: bool = False) -> FitResult:
     """One fit from ``params`` as given; ``sigma`` (4,) starts the ML noise passes.
 
-    ``warm``: the start is next to the solution, so Gauss-Newton steps
-    (:mod:`estimator.gauss_newton`) come first, and ``least_squares`` only if
-    they do not converge inside the bounds.
+    ``newton_first``: Gauss-Newton steps (:mod:`estimator.gauss_newton`) first,
+    and ``least_squares`` only if they do not converge inside the bounds;
+    otherwise ``least_squares`` alone (``tol`` is its tolerance).
     """
     names = params.free_names
     P = len(names)
@@ -277,7 +279,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
         return outputs[key]
 
-    eager = warm or (model.linear and data.n * P <= 20000)   # evaluate f and J together
+    eager = newton_first or (model.linear and data.n * P <= 20000)   # evaluate f and J together
     iterations = evaluations = passes = 0
     res = None
     settled = weights is not None
@@ -292,7 +294,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
 
         res = None
-        if warm:   # next to the solution: plain Gauss-Newton steps, least_squares if they fail
+        if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
                 res = gauss_newton(lambda v: (fun(v), jac(v)), x, lo, hi)
             iterations += res.njev
@@ -327,8 +329,9 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     R = np.mean(e ** 2, axis=0)
     inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
     Jw = pred.jac * inv[None, :, None]
-    A = np.einsum("kcp,kcq->pq", Jw, Jw)
-    B = np.einsum("kcp,c,kcq->pq", Jw, R * inv ** 2, Jw)
+    rows = Jw.reshape(-1, P)
+    A = rows.T @ rows
+    B = (rows * np.tile(R * inv ** 2, data.n)[:, None]).T @ rows
     Ainv, unidentified = _pinv(A, names)
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))

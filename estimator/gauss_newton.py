@@ -1,10 +1,11 @@
-"""Damped Gauss-Newton for a fit that starts next to its solution.
+"""Damped Gauss-Newton, stopped by a statistical test.
 
 A sliding window, or a noise realisation of the same flight, starts from the
-previous solution, a fraction of a sigma (or a few sigmas) from its own.
-There one Gauss-Newton step per model evaluation converges in two or three
-evaluations, and the test that ends it is statistical: the next step is
-below ``STEP_TOL`` of every parameter's sigma, so taking it would change
+previous solution, a fraction of a sigma (or a few sigmas) from its own; the
+data guesses of a cold start are usually within reach too.  There one
+Gauss-Newton step per model evaluation converges in two (warm) to six
+(cold) evaluations, and the test that ends it is statistical: the next step
+is below ``STEP_TOL`` of every parameter's sigma, so taking it would change
 nothing a covariance can see.  ``scipy.optimize.least_squares`` spends about
 0.25 ms of Python per iteration and ends on relative changes of the cost; here
 an iteration costs one small SVD.

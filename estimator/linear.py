@@ -321,6 +321,11 @@ def directional_values(pset: ParameterSet, theta: np.ndarray, cols, shape_tail=(
     return {k: (np.reshape(v, (D,) + shape_tail) if np.ndim(v) else v) for k, v in vals.items()}
 
 
+def value_direction(vals):
+    """Direction 0 of :func:`directional_values`, real: the parameter values themselves."""
+    return {k: (np.real(v[:1]) if np.ndim(v) else v) for k, v in vals.items()}
+
+
 def sample_context(data: FlightData) -> Context:
     """Sample-time conditions, shaped ``(1, N, 1)``."""
     return Context(data.vehicle, data.V[None, :, None], data.qbar[None, :, None],

@@ -17,7 +17,8 @@ import numpy as np
 from . import lti, propagate
 from .effects.base import Context
 from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
-                     initial_state, parameter_columns, sample_context, spectral_bound, split_maps, x0_of)
+                     initial_state, parameter_columns, sample_context, spectral_bound, split_maps,
+                     value_direction, x0_of)
 from .model import Model
 from .parameters import ParameterSet
 from .vehicle import GROUPS, FlightData
@@ -205,7 +206,7 @@ def _interpolated(d: np.ndarray, j: np.ndarray, w: np.ndarray) -> np.ndarray:
     return d[j] * (1.0 - w) + d[j + 1] * w
 
 
-def _maps(model, data, vals, Q, pset, theta, x_ref, h):
+def _maps(model, data, vals, Q, x_ref, h):
     """The system's maps: interval means and samples as ``(value, tangent)`` pairs,
     the first sample's complex-step maps, and the knots of the sensitivity forcing.
 
@@ -230,7 +231,7 @@ def _maps(model, data, vals, Q, pset, theta, x_ref, h):
         maps = affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps)
         sample = split_maps(maps, Q)
         return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
-    value = split_maps(affine_maps(model, directional_values(pset, theta, []), ctx), 0)
+    value = split_maps(affine_maps(model, value_direction(vals), ctx), 0)
     # knots where a row of [A b; H h] h (vehicle, instrument inputs, direct outputs) changes
     (A, _), (b, _), (H, _), (hh, _) = (_mean(p) for p in value)
     rows = np.concatenate((np.concatenate((A, b[:, :, None]), axis=2),
@@ -312,7 +313,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     cols = other if jacobian else np.array([], dtype=int)
     Q = len(cols)
     vals = directional_values(pset, theta, cols)
-    mid, sample, maps0, knots = _maps(model, data, vals, Q, pset, theta, x_ref, h)
+    mid, sample, maps0, knots = _maps(model, data, vals, Q, x_ref, h)
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
     # first sample: instruments in steady state; Z0 is affine in the state
@@ -333,8 +334,15 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
         g[:, :, other] = gq
         S = propagate.recur_affine(Phi, g, S0)
 
-    zc, Sc = delayed_states(model, system, vals, M, rho, z, S, other, Q, data.t)
     N = data.n
+    if not any(model.delay(g) is not None for g in GROUPS):   # every channel reads Z[k]
+        y = np.einsum("kcj,kj->kc", system.C, z)
+        jac = None
+        if jacobian:
+            jac = system.C @ S
+            jac[:, :, other] += system.dC_times(z)
+        return Prediction(y, jac, names, z), z
+    zc, Sc = delayed_states(model, system, vals, M, rho, z, S, other, Q, data.t)
     y = np.empty((N, 4))
     jac = np.zeros((N, 4, P)) if jacobian else None
     dCz = {}

@@ -279,7 +279,7 @@ def recur(Phi: np.ndarray, z0: np.ndarray) -> np.ndarray:
     z = np.empty((K + 1,) + z0.shape)
     z[0] = z0
     for k in range(K):
-        z[k + 1] = Phi[k] @ z[k]
+        np.matmul(Phi[k], z[k], out=z[k + 1])
     return z
 
 
@@ -289,5 +289,6 @@ def recur_affine(Phi: np.ndarray, g: np.ndarray, S0: np.ndarray) -> np.ndarray:
     S = np.empty((K + 1,) + S0.shape)
     S[0] = S0
     for k in range(K):
-        S[k + 1] = Phi[k] @ S[k] + g[k]
+        np.matmul(Phi[k], S[k], out=S[k + 1])
+        S[k + 1] += g[k]
     return S
