@@ -307,7 +307,6 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     P = len(names)
     other = parameter_columns(names)
     layout = Layout.of(model)
-    ctx_s = sample_context(data)
     h = np.diff(data.t)
 
     cols = other if jacobian else np.array([], dtype=int)

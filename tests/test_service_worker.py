@@ -50,16 +50,22 @@ def test_series_keeps_time_order_rejects_and_restarts():
     assert s.extend(np.array([0.5]), np.array([[0.0]])) and s.restarts == 1 and s.t.tolist() == [0.5]
 
 
-def test_windows_lie_on_the_grid_and_results_have_the_fit_json_shape(flight):
-    rec, frames, truth = flight
-    w = make_worker(max_backlog=100)
+def fitted_worker(frames, **kw):
+    """A worker that has fitted every window of ``frames`` and stopped."""
+    w = make_worker(**kw)
     try:
         w.add_frames(frames)
         w.finish_input()
         assert w.wait_idle(60)
-        results = w.results()
     finally:
         w.stop()
+    return w
+
+
+def test_windows_lie_on_the_grid_and_results_have_the_fit_json_shape(flight):
+    rec, frames, truth = flight
+    w = fitted_worker(frames, max_backlog=100)
+    results = w.results()
     # 0 .. 1.499 s, the stream ended: windows at 0, 0.25, 0.5, 0.75, 1.0
     assert [r.window for r in results] == [0, 1, 2, 3, 4]
     assert [r.t_start for r in results] == pytest.approx([0, 0.25, 0.5, 0.75, 1.0])
@@ -277,14 +283,7 @@ def test_a_replay_is_read_to_its_end_before_the_last_windows_are_fitted(tmp_path
 def test_windows_that_reach_the_rerun_sink_together_are_logged_as_columns(flight, tmp_path):
     import rerun
     rec, frames, truth = flight
-    w = make_worker(max_backlog=100)
-    try:
-        w.add_frames(frames)
-        w.finish_input()
-        assert w.wait_idle(60)
-        results = w.recent()
-    finally:
-        w.stop()
+    results = fitted_worker(frames, max_backlog=100).recent()
     sink = RerunSink(f"save:{tmp_path / 'b.rrd'}")
     for r in results:                         # a burst: well inside one FLUSH_SECONDS
         sink.log_window(r, skipped=0)
