@@ -19,7 +19,7 @@ from scipy.optimize import least_squares
 
 from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
-from .gauss_newton import gauss_newton
+from .gauss_newton import GaussNewtonResult, gauss_newton
 from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
@@ -343,7 +343,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     at_bounds = [n for n, at in zip(names, near) if at]
     if at_bounds:
         warnings.append("at a bound: " + ", ".join(at_bounds))
-    ok = res.converged if hasattr(res, "converged") else res.status > 0
+    ok = res.converged if isinstance(res, GaussNewtonResult) else res.status > 0
     converged = bool(ok and np.all(np.isfinite(x)))
     return FitResult(
         model=model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,

@@ -24,6 +24,7 @@ from .linear import (Layout, LinearSystem, affine_maps, directional_values, init
                      initial_state, parameter_columns, split_maps, x0_of)
 from .vehicle import GROUPS
 
+
 def applies(model, data) -> bool:
     """Constant ``V, qbar, p``, uniform sampling, a linear model without delays."""
     if not model.linear or data.n < 2 or any(model.delay(g) is not None for g in GROUPS):
@@ -88,7 +89,8 @@ def predict_constant(model, pset, data, theta, jacobian):
     B = expm(gen * h)
     # columns: [Z; S_1..S_Q] of the parameters, then dZ/dx0 per initial state (top block only)
     S0 = initial_sensitivity(Z0, G, names, other)
-    states = np.array([i for i in range(P) if i not in set(other)], dtype=int)
+    taken = set(other.tolist())
+    states = np.array([i for i in range(P) if i not in taken], dtype=int)
     X0 = np.zeros((n_b, 1 + states.size))
     X0[:nz, 0] = Z0[0].real
     X0[nz:, 0] = S0[:, other].T.ravel()

@@ -16,10 +16,10 @@ CHANNELS = ("q", "r", "ay", "az")
 CHANNEL_UNITS = {"q": "rad/s", "r": "rad/s", "ay": "m/s^2", "az": "m/s^2"}
 
 GROUPS = {"gyro": (0, 1), "accel": (2, 3)}
+"""Instrument groups and the channel indices they own."""
 
 UNIFORM = 1e-9
 """Largest relative spread of the sample intervals still taken as uniform sampling."""
-"""Instrument groups and the channel indices they own."""
 
 
 @dataclass(frozen=True)
@@ -167,7 +167,7 @@ class FlightData:
 
     @cached_property
     def uniform_sampling(self) -> bool:
-        """Sample intervals equal to ``UNIFORM`` of their size."""
+        """Sample intervals equal to within ``UNIFORM`` of their size."""
         h = np.diff(self.t)
         return bool(np.ptp(h) <= UNIFORM * h[0])
 

@@ -58,8 +58,12 @@ send costs far more than the values it carries."""
 class _Windows(list):
     """Queued window results ``(result, skipped)``, logged by :meth:`RerunSink._log_windows`."""
 
-    def __call__(self, sink: "RerunSink") -> None:
-        sink._log_windows(self)
+    def __init__(self, sink: "RerunSink", items):
+        super().__init__(items)
+        self.sink = sink
+
+    def __call__(self) -> None:
+        self.sink._log_windows(self)
 
 
 def _batched(items):
@@ -238,7 +242,7 @@ class RerunSink:
                 if self.rec is None:
                     continue
                 try:
-                    what(self) if isinstance(what, _Windows) else what()
+                    what()
                 except Exception as exc:   # a viewer gone or a sink broken: the service goes on without it
                     self._fall_back(f"Rerun stream failed ({type(exc).__name__}: {exc}); Rerun is off")
 
@@ -281,7 +285,7 @@ class RerunSink:
     def log_window(self, result, skipped: int = 0) -> None:
         """One window result (:class:`service.worker.WindowResult` with its fit)."""
         if result.fit is not None:
-            self._put(_Windows([(result, skipped)]))
+            self._put(_Windows(self, [(result, skipped)]))
 
     def _log_windows(self, batch) -> None:
         """Windows queued together: their new samples and their scalars, one call per series.
