@@ -279,7 +279,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
         return outputs[key]
 
-    eager = newton_first or (model.linear and data.n * P <= 20000)   # evaluate f and J together
+    eager = model.linear and data.n * P <= 20000   # small problems: evaluate f and J together
     iterations = evaluations = passes = 0
     res = None
     settled = weights is not None
@@ -293,10 +293,15 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         def jac(v):
             return (evaluate(v).jac * inv[None, :, None]).reshape(-1, P)
 
+        def fun_jac(v, jacobian):   # Gauss-Newton asks for the Jacobian only where it needs it
+            p = evaluate(v, jacobian=jacobian)
+            r = ((p.y - data.y) * inv).ravel()
+            return r, (p.jac * inv[None, :, None]).reshape(-1, P) if jacobian else None
+
         res = None
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
-                res = gauss_newton(lambda v: (fun(v), jac(v)), x, lo, hi)
+                res = gauss_newton(fun_jac, x, lo, hi)
             iterations += res.njev
             evaluations += res.nfev
             x = res.x
@@ -313,7 +318,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             x = res.x
         if weights is not None:
             break
-        e = evaluate(x).y - data.y
+        e = evaluate(x, jacobian=False).y - data.y
         new = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), floor)
         change = np.max(np.abs(np.log(new / sig)))
         sig = new
@@ -324,11 +329,12 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     if not settled:
         warnings.append(f"noise variances still changing after {passes} passes")
 
-    pred = evaluate(x)
+    pred = evaluate(x, jacobian=False)          # the Jacobian may come from one short step before
+    jac_at = res.jacobian_at if isinstance(res, GaussNewtonResult) else x
     e = data.y - pred.y
     R = np.mean(e ** 2, axis=0)
     inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
-    Jw = pred.jac * inv[None, :, None]
+    Jw = evaluate(jac_at).jac * inv[None, :, None]
     rows = Jw.reshape(-1, P)
     A = rows.T @ rows
     B = (rows * np.tile(R * inv ** 2, data.n)[:, None]).T @ rows

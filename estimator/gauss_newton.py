@@ -6,7 +6,9 @@ data guesses of a cold start are usually within reach too.  There one
 Gauss-Newton step per model evaluation converges in two (warm) to six
 (cold) evaluations, and the test that ends it is statistical: the next step
 is below ``STEP_TOL`` of every parameter's sigma, so taking it would change
-nothing a covariance can see.  ``scipy.optimize.least_squares`` spends about
+nothing a covariance can see.  After a short step the test is first made with
+the Jacobian already at hand (see :func:`gauss_newton`), so a warm fit often
+needs only one Jacobian.  ``scipy.optimize.least_squares`` spends about
 0.25 ms of Python per iteration and ends on relative changes of the cost; here
 an iteration costs one small SVD.
 
@@ -25,6 +27,9 @@ import numpy as np
 STEP_TOL = 0.01
 """A fit has converged when its next step is below this fraction of every sigma."""
 
+CHORD = 3.0
+"""A step below this many sigmas is checked with the Jacobian it came from (a chord step)."""
+
 MAX_REJECTED = 4
 """Rejected (uphill) steps before giving up; each one raises the damping tenfold."""
 
@@ -42,10 +47,13 @@ class GaussNewtonResult:
     converged : bool
         The step test was met inside the bounds.
     nfev : int
-        Model evaluations (each with its Jacobian).
+        Model evaluations, with or without the Jacobian.
     njev : int
-        Accepted points, the start included.
+        Jacobian evaluations.
     message : str
+    jacobian_at : ndarray
+        Where the last Jacobian was evaluated: ``x``, or the point one short
+        step before it when the chord step from there met the test.
     """
 
     x: np.ndarray
@@ -54,6 +62,7 @@ class GaussNewtonResult:
     nfev: int
     njev: int
     message: str
+    jacobian_at: np.ndarray
 
 
 def _step(r, J, damping):
@@ -79,14 +88,21 @@ def _step(r, J, damping):
     return step, np.sqrt(var * scale)
 
 
-def gauss_newton(fun_jac: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
+def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
                  max_evaluations: int = 12, step_tol: float = STEP_TOL) -> GaussNewtonResult:
     """Minimise ``0.5 |r(x)|^2`` from a start near the solution.
 
+    After a step shorter than ``CHORD`` sigmas only the residuals are
+    evaluated, and the next step is computed with the Jacobian already at
+    hand (a chord step, right to first order in the step just taken). If it
+    meets the test the fit has converged without a Jacobian at the last
+    point; otherwise the Jacobian is evaluated there and the iterations go on.
+
     Parameters
     ----------
-    fun_jac : callable
-        ``fun_jac(x) -> (r, J)``: residual vector (m,) and Jacobian (m, n).
+    evaluate : callable
+        ``evaluate(x, jacobian) -> (r, J)``: residual vector (m,) and, when
+        ``jacobian`` is true, the Jacobian (m, n) (``None`` otherwise).
     x0 : ndarray (n,)
         Start, inside ``[lo, hi]``.
     lo, hi : ndarray (n,)
@@ -101,31 +117,41 @@ def gauss_newton(fun_jac: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndarr
     GaussNewtonResult
     """
     x = np.asarray(x0, dtype=float)
-    r, J = fun_jac(x)
+    r, J = evaluate(x, True)
+    x_J = x
     if not np.all(np.isfinite(r)) or not np.all(np.isfinite(J)):
-        return GaussNewtonResult(x, np.inf, False, 1, 1, "the model is not finite at the start")
+        return GaussNewtonResult(x, np.inf, False, 1, 1, "the model is not finite at the start", x_J)
     cost = 0.5 * float(r @ r)
     nfev, njev, damping, rejected = 1, 1, 0.0, 0
     while True:
         step, sigma = _step(r, J, damping)
         if damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma):
             return GaussNewtonResult(x, cost, True, nfev, njev,
-                                     f"the next step is below {step_tol:g} of every sigma")
+                                     f"the next step is below {step_tol:g} of every sigma", x_J)
         if nfev >= max_evaluations:
-            return GaussNewtonResult(x, cost, False, nfev, njev, "evaluation limit reached")
+            return GaussNewtonResult(x, cost, False, nfev, njev, "evaluation limit reached", x_J)
+        if x_J is not x:              # the chord step is not small: take the Jacobian here
+            r, J = evaluate(x, True)
+            x_J = x
+            nfev += 1
+            njev += 1
+            continue
         trial = x + step
         if np.any(trial < lo) or np.any(trial > hi):
-            return GaussNewtonResult(x, cost, False, nfev, njev, "a step would leave the bounds")
-        r_new, J_new = fun_jac(trial)
+            return GaussNewtonResult(x, cost, False, nfev, njev, "a step would leave the bounds", x_J)
+        short = damping == 0.0 and np.all(np.abs(step) <= CHORD * sigma)
+        r_new, J_new = evaluate(trial, not short)
         nfev += 1
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
-        if cost_new <= cost and np.all(np.isfinite(J_new)):
-            x, r, J, cost = trial, r_new, J_new, cost_new
-            njev += 1
+        if cost_new <= cost and (short or np.all(np.isfinite(J_new))):
+            x, r, cost = trial, r_new, cost_new
+            if not short:
+                J, x_J = J_new, x
+                njev += 1
             damping = 0.0
             continue
         rejected += 1
         if rejected > MAX_REJECTED:
-            return GaussNewtonResult(x, cost, False, nfev, njev, "no step lowers the cost")
+            return GaussNewtonResult(x, cost, False, nfev, njev, "no step lowers the cost", x_J)
         # Levenberg-Marquardt: shorten the step towards the (scaled) gradient
         damping = max(10.0 * damping, 1e-3)

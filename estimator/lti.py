@@ -97,11 +97,10 @@ def predict_constant(model, pset, data, theta, jacobian):
     X0[:nz, 1:] = S0[:, states]
     X = powers_applied(B, X0, N)                              # (N, n_b, 1 + states)
     z = X[:, :nz, 0]
-    S = np.zeros((N, nz, P))
-    S[:, :, other] = X[:, nz:, 0].reshape(N, Q, nz).transpose(0, 2, 1)
-    S[:, :, states] = X[:, :nz, 1:]
-    y = z @ C.T
-    jac = np.einsum("cj,kjp->kcp", C, S)
-    dC = system.dC_times(z, np.zeros(N, dtype=int))           # (N, 4, Q)
-    jac[:, :, other] += dC
+    Y = np.kron(np.eye(1 + Q), C) @ X                         # C applied to every block
+    y = Y[:, :4, 0]
+    jac = np.empty((N, 4, P))
+    jac[:, :, other] = Y[:, 4:, 0].reshape(N, Q, 4).transpose(0, 2, 1)
+    jac[:, :, states] = Y[:, :4, 1:]
+    jac[:, :, other] += system.dC_times(z, np.zeros(N, dtype=int))   # (N, 4, Q)
     return y, jac, z

@@ -7,6 +7,7 @@ removing an effect returns a new model.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Iterable
 
 from . import effects as catalog
@@ -73,7 +74,7 @@ class Model:
 
     def default_parameters(self) -> ParameterSet:
         """All parameters at their declared defaults, axisymmetric ties on."""
-        return ParameterSet.from_declarations(self.declarations, rigid_body.TIES)
+        return _defaults(self.effects)
 
     def dynamics(self, group: str) -> Effect | None:
         """The instrument-dynamics effect of ``group``, if in the model."""
@@ -127,3 +128,9 @@ class Model:
             if e.stage == Stage.BIAS:
                 y = e.sense(y, None, None, p, None)
         return y
+
+
+@lru_cache(maxsize=64)
+def _defaults(effects: tuple[str, ...]) -> ParameterSet:
+    """The default parameter set of a model (immutable, so one per effect list)."""
+    return ParameterSet.from_declarations(Model(effects).declarations, rigid_body.TIES)

@@ -90,12 +90,15 @@ class ParameterSet(Mapping[str, Entry]):
 
     entries: tuple[Entry, ...]
     _index: dict = field(default=None, repr=False, compare=False)
+    _free: tuple = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
-        index = {e.name: i for i, e in enumerate(self.entries)}
+        index = {e.declaration.name: i for i, e in enumerate(self.entries)}
         if len(index) != len(self.entries):
             raise ParameterError("duplicate parameter names in a parameter set")
         object.__setattr__(self, "_index", index)
+        object.__setattr__(self, "_free", tuple(e.declaration.name for e in self.entries
+                                                if e.free and e.tie is None))
         for e in self.entries:
             if e.tie is not None and e.tie.source not in index:
                 raise ParameterError(f"{e.name} is tied to unknown parameter {e.tie.source}")
@@ -131,7 +134,7 @@ class ParameterSet(Mapping[str, Entry]):
     @property
     def free_names(self) -> tuple[str, ...]:
         """Names of the parameters the optimiser moves, in order."""
-        return tuple(e.name for e in self.entries if e.free and e.tie is None)
+        return self._free
 
     def values(self) -> dict[str, float]:  # type: ignore[override]
         """Plain ``name -> value`` dictionary (ties resolved)."""
@@ -155,7 +158,7 @@ class ParameterSet(Mapping[str, Entry]):
         ``vector`` (keeping its dtype and shape) and fixed ones are floats.
         """
         out: dict = {}
-        free = {n: i for i, n in enumerate(self.free_names)}
+        free = {n: i for i, n in enumerate(self._free)}
         for e in self.entries:
             if e.tie is None:
                 out[e.name] = vector[free[e.name]] if e.name in free else e.value
@@ -180,7 +183,7 @@ class ParameterSet(Mapping[str, Entry]):
             if e.tie is not None:
                 src = self[e.tie.source]
                 sigma = None if src.sigma is None else abs(e.tie.factor) * src.sigma
-                entries[i] = replace(e, value=e.tie.factor * src.value, sigma=sigma)
+                entries[i] = Entry(e.declaration, e.tie.factor * src.value, e.free, e.tie, sigma)
         return ParameterSet(tuple(entries))
 
     def with_value(self, name: str, value: float) -> "ParameterSet":
@@ -217,7 +220,7 @@ class ParameterSet(Mapping[str, Entry]):
             if not lo <= v <= hi:
                 raise ParameterError(f"{k} = {v:g} is outside its bounds [{lo:g}, {hi:g}] "
                                      f"({e.declaration.unit})")
-            entries[self._index[k]] = replace(e, value=v)
+            entries[self._index[k]] = Entry(e.declaration, v, e.free, e.tie, e.sigma)
         return ParameterSet(tuple(entries)).resolved()
 
     def fixed(self, name: str, value: float | None = None) -> "ParameterSet":
@@ -236,10 +239,13 @@ class ParameterSet(Mapping[str, Entry]):
         return self._replace_entry(name, tie=None) if self[name].tie is not None else self
 
     def with_sigmas(self, sigmas: Mapping[str, float]) -> "ParameterSet":
-        out = self
+        entries = list(self.entries)
         for k, s in sigmas.items():
-            out = out._replace_entry(k, sigma=float(s))
-        return out.resolved()
+            if k not in self._index:
+                return self._replace_entry(k, sigma=float(s))     # raises with the list of names
+            e = entries[self._index[k]]
+            entries[self._index[k]] = Entry(e.declaration, e.value, e.free, e.tie, float(s))
+        return ParameterSet(tuple(entries)).resolved()
 
     def merged(self, other: "ParameterSet") -> "ParameterSet":
         """Take values (not status) from ``other`` for the names both have."""

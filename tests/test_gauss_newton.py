@@ -41,7 +41,7 @@ def test_from_near_the_solution_it_stops_within_a_hundredth_of_a_sigma_of_least_
     sigma = np.sqrt(np.diag(np.linalg.inv(ref.jac.T @ ref.jac)))
     start = ref.x + np.array([2.0, -2.0, 1.5]) * sigma           # a couple of sigmas away
     lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
-    out = gauss_newton(lambda x: (fun(x), jac(x)), start, lo, hi)
+    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, lo, hi)
     assert out.converged, out.message
     assert out.nfev <= 4, out.nfev
     assert np.all(np.abs(out.x - ref.x) <= STEP_TOL * sigma), (out.x - ref.x) / sigma
@@ -52,7 +52,7 @@ def test_a_step_across_a_bound_ends_unconverged_inside_the_bounds():
     fun, jac = _problem(4)
     lo = np.array([0.0, 0.0, 0.0])
     hi = np.array([10.0, 1.5, 1.0])                               # the decay's solution lies beyond 1.5
-    out = gauss_newton(lambda x: (fun(x), jac(x)), np.array([3.0, 1.45, 0.4]), lo, hi)
+    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), np.array([3.0, 1.45, 0.4]), lo, hi)
     assert not out.converged and "bounds" in out.message
     assert np.all((out.x >= lo) & (out.x <= hi))
 
@@ -60,7 +60,7 @@ def test_a_step_across_a_bound_ends_unconverged_inside_the_bounds():
 def test_an_uphill_start_ends_unconverged_at_the_best_point_seen():
     fun, jac = _problem(5)
     start = np.array([3.0, 1.7, 1.9])                            # far off in frequency: steps go uphill
-    out = gauss_newton(lambda x: (fun(x), jac(x)), start, np.full(3, -np.inf), np.full(3, np.inf),
+    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, np.full(3, -np.inf), np.full(3, np.inf),
                        max_evaluations=6)
     best_seen = 0.5 * np.sum(fun(start) ** 2)
     assert out.cost <= best_seen
@@ -81,7 +81,27 @@ def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
     assert warm.evaluations <= 3 < cold.evaluations, (warm.evaluations, cold.evaluations)
     for n in cold.free_names:
         assert abs(warm.value(n) - cold.value(n)) <= 2 * STEP_TOL * cold.sigma(n), n
-        assert abs(warm.sigma(n) / cold.sigma(n) - 1) < 1e-3, n
+        # the covariance may come from the Jacobian one short (chord) step before the solution
+        assert abs(warm.sigma(n) / cold.sigma(n) - 1) < 5e-3, n
+
+
+def test_a_chord_step_ends_a_warm_fit_without_a_last_jacobian_and_agrees_with_a_fresh_one():
+    fun, jac = _problem(6)
+    calls = []
+
+    def evaluate(x, j):
+        calls.append(j)
+        return fun(x), jac(x) if j else None
+
+    ref = least_squares(fun, TRUTH, jac=jac, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    sigma = np.sqrt(np.diag(np.linalg.inv(ref.jac.T @ ref.jac)))
+    start = ref.x + 0.5 * sigma
+    out = gauss_newton(evaluate, start, np.full(3, -np.inf), np.full(3, np.inf))
+    assert out.converged and calls == [True, False], calls       # one Jacobian, then residuals only
+    assert np.array_equal(out.jacobian_at, start) and not np.array_equal(out.x, start)
+    assert np.all(np.abs(out.x - ref.x) <= STEP_TOL * sigma)
+    fresh = gauss_newton(lambda x, j: (fun(x), jac(x)), out.x, np.full(3, -np.inf), np.full(3, np.inf))
+    assert fresh.converged and fresh.nfev == 1                    # the full test at x agrees
 
 
 def test_a_refit_from_a_collapsed_start_falls_back_to_the_trust_region_and_converges():
