@@ -27,7 +27,7 @@ import numpy as np
 STEP_TOL = 0.01
 """A fit has converged when its next step is below this fraction of every sigma."""
 
-CHORD = 3.0
+CHORD = 5.0
 """A step below this many sigmas is checked with the Jacobian it came from (a chord step)."""
 
 MAX_REJECTED = 4
@@ -82,9 +82,11 @@ def _step(r, J, damping):
     else:
         filt = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
     step = -(Vt.T @ (filt * g)) / d
-    # sigma^2 = diag((J^T J)^-1) times the residual variance
+    # sigma^2 = diag((J^T J)^-1) times the residual variance the linearised model
+    # predicts after the step (far from the solution the present one is no noise level)
     var = np.sum((Vt.T * np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)) ** 2, axis=1) / d ** 2
-    scale = r @ r / max(m - n, 1)
+    after = r + J @ step
+    scale = after @ after / max(m - n, 1)
     return step, np.sqrt(var * scale)
 
 

@@ -53,15 +53,16 @@ def _smooth(y: np.ndarray, t: np.ndarray):
     return ys, np.gradient(ys, t, axis=0)
 
 
-def equation_error(data: FlightData, params: ParameterSet) -> dict[str, float]:
+def equation_error(data: FlightData, params: ParameterSet, smoothed=None) -> dict[str, float]:
     """Coefficient guesses from a regression on the equations of motion.
 
     Returns only what the data determine: ``Cza`` from the force equations,
     then the free ones of ``Cma, Cmq, Cm0, Cn0`` from the moment equations.
+    ``smoothed``: the measurements and their rates, if already smoothed.
     """
     veh = data.vehicle
     m, I, Ix, d, S = veh.mass, veh.inertia_lateral, veh.inertia_roll, veh.diameter, veh.ref_area
-    ys, yd = _smooth(data.y, data.t)
+    ys, yd = _smooth(data.y, data.t) if smoothed is None else smoothed
     q, r, ay, az = ys.T
     qd, rd = yd[:, 0], yd[:, 1]
     V, qbar, p = data.V, data.qbar, data.p
@@ -112,10 +113,10 @@ def equation_error(data: FlightData, params: ParameterSet) -> dict[str, float]:
     return out
 
 
-def initial_state(data: FlightData, params: ParameterSet) -> dict[str, float]:
-    """``v0, w0, q0, r0`` from the first samples (smoothed)."""
+def initial_state(data: FlightData, params: ParameterSet, smoothed=None) -> dict[str, float]:
+    """``v0, w0, q0, r0`` from the first samples (smoothed, or ``smoothed`` as given)."""
     veh = data.vehicle
-    ys, _ = _smooth(data.y, data.t)
+    ys, _ = _smooth(data.y, data.t) if smoothed is None else smoothed
     q, r, ay, az = ys[0]
     qS = data.qbar[0] * veh.ref_area
     V = data.V[0]
@@ -193,7 +194,8 @@ def starting_values(model: Model, data: FlightData, params: ParameterSet,
     """
     keep = set(keep)
     free = set(params.free_names) - keep
-    guesses = {k: v for k, v in equation_error(data, params).items() if k in free}
+    smoothed = _smooth(data.y, data.t)
+    guesses = {k: v for k, v in equation_error(data, params, smoothed).items() if k in free}
     out = params.with_values(guesses)
-    state = {k: v for k, v in initial_state(data, out).items() if k in free}
+    state = {k: v for k, v in initial_state(data, out, smoothed).items() if k in free}
     return out.with_values({k: v for k, v in state.items() if np.isfinite(v)})
