@@ -24,7 +24,7 @@ from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
 from .residuals import modes
-from .results import FitResult, channel_stats
+from .results import FitResult, Linearisation, channel_stats
 from .start import dominant_frequency, frequency_guess, noise_floor, starting_values
 from .vehicle import CHANNELS, FlightData
 
@@ -203,9 +203,12 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
     params = params.with_values({k: v for k, v in state.items()
                                  if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
+    lin = result.linearisation
+    same = (lin is not None and model == result.model and params.free_names == result.free_names
+            and lin.serves(data))         # the same grid: outputs and Jacobian there still hold
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
                  kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma,
-                 newton_first=True)
+                 newton_first=True, known=lin if same else None)
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -227,12 +230,14 @@ def _interior(x, lo, hi):
 
 
 def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
-           tol: float = 1e-9, sigma=None, newton_first: bool = False) -> FitResult:
+           tol: float = 1e-9, sigma=None, newton_first: bool = False, known=None) -> FitResult:
     """One fit from ``params`` as given; ``sigma`` (4,) starts the ML noise passes.
 
     ``newton_first``: Gauss-Newton steps (:mod:`estimator.gauss_newton`) first,
     and ``least_squares`` only if they do not converge inside the bounds;
-    otherwise ``least_squares`` alone (``tol`` is its tolerance).
+    otherwise ``least_squares`` alone (``tol`` is its tolerance).  ``known``:
+    a :class:`~estimator.results.Linearisation` on this grid, whose Jacobian
+    serves the first step.
     """
     names = params.free_names
     P = len(names)
@@ -252,7 +257,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         sig = np.maximum(noise_floor(data.y), floor)
 
     outputs: dict = {}
-    full: dict = {}
+    full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}
     last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
 
     def evaluate(v, jacobian=True):
@@ -301,7 +306,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         res = None
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
-                res = gauss_newton(fun_jac, x, lo, hi)
+                res = gauss_newton(fun_jac, x, lo, hi, jacobian_at=None if known is None or passes > 1
+                                   else known.theta)
             iterations += res.njev
             evaluations += res.nfev
             x = res.x
@@ -334,7 +340,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     e = data.y - pred.y
     R = np.mean(e ** 2, axis=0)
     inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
-    Jw = evaluate(jac_at).jac * inv[None, :, None]
+    at = evaluate(jac_at)
+    Jw = at.jac * inv[None, :, None]
     rows = Jw.reshape(-1, P)
     A = rows.T @ rows
     B = (rows * np.tile(R * inv ** 2, data.n)[:, None]).T @ rows
@@ -358,7 +365,9 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         converged=converged, iterations=iterations, evaluations=evaluations,
         cost=float(res.cost), message=str(res.message), passes=passes,
         weighting="explicit" if weights is not None else "ml", warnings=tuple(warnings),
-        states=None if pred.states is None else pred.states[:, :4].copy())
+        states=None if pred.states is None else pred.states[:, :4].copy(),
+        linearisation=Linearisation(np.array(jac_at, dtype=float), at, (data.t, data.V, data.qbar, data.p),
+                                    data.vehicle))
 
 
 def coloured_information(Jw2: np.ndarray, e: np.ndarray) -> np.ndarray:

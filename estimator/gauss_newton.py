@@ -28,7 +28,11 @@ STEP_TOL = 0.01
 """A fit has converged when its next step is below this fraction of every sigma."""
 
 CHORD = 5.0
-"""A step below this many sigmas is checked with the Jacobian it came from (a chord step)."""
+"""Within this many sigmas of where it was evaluated a Jacobian serves for further steps
+(chord steps), and only the residuals are evaluated at the points they reach."""
+
+MAX_CHORDS = 2
+"""Chord steps in a row before the Jacobian is evaluated afresh."""
 
 MAX_REJECTED = 4
 """Rejected (uphill) steps before giving up; each one raises the damping tenfold."""
@@ -91,14 +95,16 @@ def _step(r, J, damping):
 
 
 def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
-                 max_evaluations: int = 12, step_tol: float = STEP_TOL) -> GaussNewtonResult:
+                 max_evaluations: int = 12, step_tol: float = STEP_TOL,
+                 jacobian_at: np.ndarray | None = None) -> GaussNewtonResult:
     """Minimise ``0.5 |r(x)|^2`` from a start near the solution.
 
-    After a step shorter than ``CHORD`` sigmas only the residuals are
-    evaluated, and the next step is computed with the Jacobian already at
-    hand (a chord step, right to first order in the step just taken). If it
-    meets the test the fit has converged without a Jacobian at the last
-    point; otherwise the Jacobian is evaluated there and the iterations go on.
+    A step that ends within ``CHORD`` sigmas of where the Jacobian was
+    evaluated is a chord step: only the residuals are evaluated where it
+    ends, and the next step is computed with the Jacobian at hand (right to
+    first order in the distance).  If that step meets the test, the fit has
+    converged without a Jacobian at its last point; after ``MAX_CHORDS``
+    chord steps, or farther away, the Jacobian is evaluated afresh.
 
     Parameters
     ----------
@@ -113,18 +119,26 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     step_tol : float
         Convergence: every component of the next step below ``step_tol``
         times that parameter's sigma.
+    jacobian_at : ndarray (n,), optional
+        A point within ``CHORD`` sigmas of ``x0`` whose Jacobian ``evaluate``
+        has at hand: the first step is then a chord step from it, and ``x0``
+        needs only its residuals.
 
     Returns
     -------
     GaussNewtonResult
     """
     x = np.asarray(x0, dtype=float)
-    r, J = evaluate(x, True)
-    x_J = x
+    if jacobian_at is None or np.array_equal(jacobian_at, x):
+        r, J = evaluate(x, True)
+        x_J, njev = x, 1
+    else:
+        r, J = evaluate(x, False)[0], evaluate(np.asarray(jacobian_at, dtype=float), True)[1]
+        x_J, njev = jacobian_at, 0
     if not np.all(np.isfinite(r)) or not np.all(np.isfinite(J)):
-        return GaussNewtonResult(x, np.inf, False, 1, 1, "the model is not finite at the start", x_J)
+        return GaussNewtonResult(x, np.inf, False, 1, njev, "the model is not finite at the start", x_J)
     cost = 0.5 * float(r @ r)
-    nfev, njev, damping, rejected = 1, 1, 0.0, 0
+    nfev, damping, rejected, chords = 1, 0.0, 0, 0
     while True:
         step, sigma = _step(r, J, damping)
         if damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma):
@@ -132,23 +146,26 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
                                      f"the next step is below {step_tol:g} of every sigma", x_J)
         if nfev >= max_evaluations:
             return GaussNewtonResult(x, cost, False, nfev, njev, "evaluation limit reached", x_J)
-        if x_J is not x:              # the chord step is not small: take the Jacobian here
+        near = np.all(np.abs(x - x_J) <= CHORD * sigma)
+        if x_J is not x and (chords >= MAX_CHORDS or damping or not near):   # take the Jacobian here
             r, J = evaluate(x, True)
-            x_J = x
+            x_J, chords = x, 0
             nfev += 1
             njev += 1
             continue
         trial = x + step
         if np.any(trial < lo) or np.any(trial > hi):
             return GaussNewtonResult(x, cost, False, nfev, njev, "a step would leave the bounds", x_J)
-        short = damping == 0.0 and np.all(np.abs(step) <= CHORD * sigma)
+        short = damping == 0.0 and np.all(np.abs(trial - x_J) <= CHORD * sigma)
         r_new, J_new = evaluate(trial, not short)
         nfev += 1
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
         if cost_new <= cost and (short or np.all(np.isfinite(J_new))):
             x, r, cost = trial, r_new, cost_new
-            if not short:
-                J, x_J = J_new, x
+            if short:
+                chords += 1
+            else:
+                J, x_J, chords = J_new, x, 0
                 njev += 1
             damping = 0.0
             continue

@@ -40,6 +40,37 @@ def channel_stats(y: np.ndarray, e: np.ndarray, sigma) -> dict[str, ChannelStats
 
 
 @dataclass(frozen=True)
+class Linearisation:
+    """The model's outputs and Jacobian at one point, on one grid.
+
+    Outputs and sensitivities depend on the parameters, the sample times, the
+    flight conditions and the vehicle, never on the measurements: a refit of
+    other measurements on the same grid (another noise realisation of a
+    simulated flight) can start from them without evaluating the Jacobian.
+
+    Attributes
+    ----------
+    theta : ndarray (P,)
+        The free vector where it was evaluated.
+    prediction : estimator.predict.Prediction
+        ``y``, ``jac`` and the state history there.
+    grid : tuple of ndarray
+        ``t, V, qbar, p`` of the data.
+    vehicle : Vehicle
+    """
+
+    theta: np.ndarray
+    prediction: object
+    grid: tuple
+    vehicle: object
+
+    def serves(self, data) -> bool:
+        """Whether ``data`` lie on the same grid, in the same conditions, for the same vehicle."""
+        return data.vehicle == self.vehicle and all(
+            np.array_equal(a, b) for a, b in zip(self.grid, (data.t, data.V, data.qbar, data.p)))
+
+
+@dataclass(frozen=True)
 class FitResult:
     """Outcome of an output-error fit.
 
@@ -72,6 +103,9 @@ class FitResult:
         Noise-variance passes (maximum likelihood) or 1 (explicit weights).
     weighting : str
         ``"ml"`` or ``"explicit"``.
+    linearisation : Linearisation, optional
+        Outputs and Jacobian where the covariance was computed (see
+        :class:`Linearisation`); a warm refit on the same grid reuses them.
     """
 
     model: Model
@@ -92,6 +126,7 @@ class FitResult:
     fit_seconds: float = 0.0
     warnings: tuple[str, ...] = field(default=())
     states: np.ndarray | None = field(default=None, repr=False)
+    linearisation: Linearisation | None = field(default=None, repr=False, compare=False)
 
     @property
     def free_names(self) -> tuple[str, ...]:

@@ -10,8 +10,9 @@ which only have to lie in the output-error fit's basin.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
-from scipy.signal import savgol_filter
 
 from .model import Model
 from .parameters import ParameterSet
@@ -49,8 +50,39 @@ def _smooth(y: np.ndarray, t: np.ndarray):
     window -= 1 - window % 2
     if n <= window:
         return y, np.gradient(y, t, axis=0)
-    ys = savgol_filter(y, window, 3, axis=0)
-    return ys, np.gradient(ys, t, axis=0)
+    return (ys := savgol(y, window, 3)), np.gradient(ys, t, axis=0)
+
+
+@lru_cache(maxsize=16)
+def _savgol_operator(window: int, order: int):
+    """Savitzky-Golay weights of the interior and of the two edges (mode ``interp``).
+
+    The interior sample is the centre value of the polynomial of degree
+    ``order`` fitted to the window around it; each of the ``window // 2``
+    samples at an edge is that of the polynomial fitted to the first (last)
+    window.  Returns the interior weights ``(window,)`` and the edge matrices
+    ``(window // 2, window)``.
+    """
+    half = window // 2
+    x = np.arange(window, dtype=float) - half
+    fit = np.linalg.pinv(np.vander(x, order + 1))          # coefficients from the window
+    centre = np.vander(np.zeros(1), order + 1) @ fit
+    first = np.vander(x[:half], order + 1) @ fit
+    last = np.vander(x[-half:], order + 1) @ fit
+    return centre[0], first, last
+
+
+def savgol(y: np.ndarray, window: int, order: int) -> np.ndarray:
+    """Savitzky-Golay smoothing along axis 0, as ``scipy.signal.savgol_filter``
+    (mode ``interp``) computes it, with the weights built once per window size."""
+    w, first, last = _savgol_operator(window, order)
+    half = window // 2
+    out = np.empty_like(y, dtype=float)
+    windows = np.lib.stride_tricks.sliding_window_view(y, window, axis=0)   # (n - 2 half, ..., window)
+    out[half:-half] = windows @ w
+    out[:half] = np.tensordot(first, y[:window], axes=1)
+    out[-half:] = np.tensordot(last, y[-window:], axes=1)
+    return out
 
 
 def equation_error(data: FlightData, params: ParameterSet, smoothed=None) -> dict[str, float]:

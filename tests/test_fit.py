@@ -182,3 +182,14 @@ def test_a_fit_whose_vehicle_has_no_mode_at_the_measured_oscillation_is_flagged(
     noise = np.random.default_rng(3).normal(size=data.y.shape) * np.array([0.01, 0.01, 0.1, 0.1])
     quiet = FlightData(data.t, noise, data.V, data.qbar, data.p, data.vehicle)
     assert dominant_frequency(quiet) is None and missed_oscillation(wrong, quiet) is None
+
+
+def test_the_starting_values_smoother_is_scipys_savitzky_golay_filter():
+    from scipy.signal import savgol_filter
+
+    from estimator.start import savgol
+    rng = np.random.default_rng(0)
+    for n, window in ((100, 11), (500, 31), (37, 5)):
+        y = rng.normal(size=(n, 4)).cumsum(axis=0)
+        ref = savgol_filter(y, window, 3, axis=0)
+        assert np.abs(savgol(y, window, 3) - ref).max() <= 1e-12 * np.abs(ref).max()
