@@ -104,7 +104,11 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     ends, and the next step is computed with the Jacobian at hand (right to
     first order in the distance).  If that step meets the test, the fit has
     converged without a Jacobian at its last point; after ``MAX_CHORDS``
-    chord steps, or farther away, the Jacobian is evaluated afresh.
+    chord steps, or farther away, the Jacobian is evaluated afresh.  Chord
+    steps converge to a point off the solution by about the Jacobian's
+    relative change times a sigma: that change (the ``bend``) is estimated
+    from how far the residuals departed from the linear prediction, and a
+    bend above ``step_tol`` calls for a fresh Jacobian before the end.
 
     Parameters
     ----------
@@ -139,17 +143,19 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         return GaussNewtonResult(x, np.inf, False, 1, njev, "the model is not finite at the start", x_J)
     cost = 0.5 * float(r @ r)
     nfev, damping, rejected, chords = 1, 0.0, 0, 0
+    bend = 0.0        # the Jacobian's relative change over the chord steps, as their residuals show it
     while True:
         step, sigma = _step(r, J, damping)
-        if damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma):
+        small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
+        if small and (x_J is x or bend <= step_tol):
             return GaussNewtonResult(x, cost, True, nfev, njev,
                                      f"the next step is below {step_tol:g} of every sigma", x_J)
         if nfev >= max_evaluations:
             return GaussNewtonResult(x, cost, False, nfev, njev, "evaluation limit reached", x_J)
         near = np.all(np.abs(x - x_J) <= CHORD * sigma)
-        if x_J is not x and (chords >= MAX_CHORDS or damping or not near):   # take the Jacobian here
-            r, J = evaluate(x, True)
-            x_J, chords = x, 0
+        if x_J is not x and (small or chords >= MAX_CHORDS or damping or not near):
+            r, J = evaluate(x, True)      # the Jacobian here: the one at hand is too far or bent
+            x_J, chords, bend = x, 0, 0.0
             nfev += 1
             njev += 1
             continue
@@ -161,6 +167,10 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         nfev += 1
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
         if cost_new <= cost and (short or np.all(np.isfinite(J_new))):
+            if short:                     # the chord fixed point is off by about bend sigmas
+                change = J @ step
+                bend = max(bend, 2.0 * float(np.linalg.norm(r_new - r - change))
+                           / max(float(np.linalg.norm(change)), 1e-300))
             x, r, cost = trial, r_new, cost_new
             if short:
                 chords += 1

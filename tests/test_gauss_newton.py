@@ -43,7 +43,7 @@ def test_from_near_the_solution_it_stops_within_a_hundredth_of_a_sigma_of_least_
     lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
     out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, lo, hi)
     assert out.converged, out.message
-    assert out.nfev <= 4, out.nfev
+    assert out.nfev <= 5 and out.njev <= 2, (out.nfev, out.njev)   # the bend forces a second Jacobian
     assert np.all(np.abs(out.x - ref.x) <= STEP_TOL * sigma), (out.x - ref.x) / sigma
     assert out.cost == pytest.approx(0.5 * np.sum(fun(out.x) ** 2), rel=1e-12)
 
@@ -79,6 +79,7 @@ def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
     warm = refit(previous, data, weights=sc.fit["weights"])
     assert warm.converged and "sigma" in warm.message, warm.message
     assert warm.evaluations <= 3 < cold.evaluations, (warm.evaluations, cold.evaluations)
+    assert warm.iterations == 0          # the same grid: the previous fit's Jacobian served
     for n in cold.free_names:
         assert abs(warm.value(n) - cold.value(n)) <= 2 * STEP_TOL * cold.sigma(n), n
         # the covariance may come from the Jacobian one short (chord) step before the solution
@@ -115,3 +116,15 @@ def test_a_refit_from_a_collapsed_start_falls_back_to_the_trust_region_and_conve
     assert warm.evaluations > 3
     for n in ("Cma", "Cza", "Cm0", "Cn0"):
         assert abs(warm.value(n) - cold.value(n)) <= 0.05 * cold.sigma(n), n
+
+
+def test_the_previous_jacobian_serves_only_on_the_same_grid():
+    sc = load_table1()
+    sim = sc.run(seed=3, noisy=True)
+    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    first = fit_case(sc, data, "instrument")
+    assert first.linearisation is not None and first.linearisation.serves(data)
+    other = FlightData(sim.t, sim.y, sim.V * 1.001, sim.qbar, sim.p, sc.vehicle)   # other conditions
+    assert not first.linearisation.serves(other)
+    again = refit(first, other, weights=sc.fit["weights"])
+    assert again.converged and again.iterations >= 1    # a Jacobian of its own
