@@ -303,11 +303,15 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             r = ((p.y - data.y) * inv).ravel()
             return r, (p.jac * inv[None, :, None]).reshape(-1, P) if jacobian else None
 
+        # the Jacobian at hand: the previous pass's (other weights), or one on this grid from before
+        if isinstance(res, GaussNewtonResult) and res.converged:
+            held = res.jacobian_at
+        else:
+            held = known.theta if known is not None and passes == 1 else None
         res = None
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
-                res = gauss_newton(fun_jac, x, lo, hi, jacobian_at=None if known is None or passes > 1
-                                   else known.theta)
+                res = gauss_newton(fun_jac, x, lo, hi, jacobian_at=held)
             iterations += res.njev
             evaluations += res.nfev
             x = res.x

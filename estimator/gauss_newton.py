@@ -143,7 +143,9 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         return GaussNewtonResult(x, np.inf, False, 1, njev, "the model is not finite at the start", x_J)
     cost = 0.5 * float(r @ r)
     nfev, damping, rejected, chords = 1, 0.0, 0, 0
-    bend = 0.0        # the Jacobian's relative change over the chord steps, as their residuals show it
+    # the Jacobian's relative change over the chord steps, as their residuals show it (a
+    # Jacobian from elsewhere is not trusted until a chord step has measured it)
+    bend = 0.0 if x_J is x else np.inf
     while True:
         step, sigma = _step(r, J, damping)
         small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
@@ -169,8 +171,9 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         if cost_new <= cost and (short or np.all(np.isfinite(J_new))):
             if short:                     # the chord fixed point is off by about bend sigmas
                 change = J @ step
-                bend = max(bend, 2.0 * float(np.linalg.norm(r_new - r - change))
-                           / max(float(np.linalg.norm(change)), 1e-300))
+                seen = 2.0 * float(np.linalg.norm(r_new - r - change)) / max(float(np.linalg.norm(change)),
+                                                                              1e-300)
+                bend = seen if np.isinf(bend) else max(bend, seen)
             x, r, cost = trial, r_new, cost_new
             if short:
                 chords += 1
