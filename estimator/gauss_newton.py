@@ -108,7 +108,8 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     steps converge to a point off the solution by about the Jacobian's
     relative change times a sigma: that change (the ``bend``) is estimated
     from how far the residuals departed from the linear prediction, and a
-    bend above ``step_tol`` calls for a fresh Jacobian before the end.
+    bend above ``step_tol`` calls for a fresh Jacobian before the end, and
+    for plain Gauss-Newton steps from then on.
 
     Parameters
     ----------
@@ -146,6 +147,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     # the Jacobian's relative change over the chord steps, as their residuals show it (a
     # Jacobian from elsewhere is not trusted until a chord step has measured it)
     bend = 0.0 if x_J is x else np.inf
+    chordable = True  # until a bend shows that chord steps would not end at the solution
     while True:
         step, sigma = _step(r, J, damping)
         small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
@@ -164,7 +166,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         trial = x + step
         if np.any(trial < lo) or np.any(trial > hi):
             return GaussNewtonResult(x, cost, False, nfev, njev, "a step would leave the bounds", x_J)
-        short = damping == 0.0 and np.all(np.abs(trial - x_J) <= CHORD * sigma)
+        short = chordable and damping == 0.0 and np.all(np.abs(trial - x_J) <= CHORD * sigma)
         r_new, J_new = evaluate(trial, not short)
         nfev += 1
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
@@ -174,6 +176,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
                 seen = 2.0 * float(np.linalg.norm(r_new - r - change)) / max(float(np.linalg.norm(change)),
                                                                               1e-300)
                 bend = seen if np.isinf(bend) else max(bend, seen)
+                chordable = bend <= step_tol
             x, r, cost = trial, r_new, cost_new
             if short:
                 chords += 1

@@ -43,7 +43,7 @@ def test_from_near_the_solution_it_stops_within_a_hundredth_of_a_sigma_of_least_
     lo, hi = np.full(3, -np.inf), np.full(3, np.inf)
     out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, lo, hi)
     assert out.converged, out.message
-    assert out.nfev <= 5 and out.njev <= 2, (out.nfev, out.njev)   # the bend forces a second Jacobian
+    assert out.nfev <= 5 and out.njev <= 3, (out.nfev, out.njev)   # the bend calls for plain steps
     assert np.all(np.abs(out.x - ref.x) <= STEP_TOL * sigma), (out.x - ref.x) / sigma
     assert out.cost == pytest.approx(0.5 * np.sum(fun(out.x) ** 2), rel=1e-12)
 
