@@ -21,7 +21,7 @@ from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
 from .gauss_newton import GaussNewtonResult, gauss_newton
 from .model import Model
-from .parameters import ParameterSet
+from .parameters import Entry, ParameterSet
 from .predict import predict
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
@@ -46,8 +46,7 @@ def parameters_for(model: Model, previous: ParameterSet | None = None) -> Parame
         if e.name in index and e.tie is None:
             mine = entries[index[e.name]]
             lo, hi = mine.declaration.bounds
-            entries[index[e.name]] = replace(mine, value=min(max(e.value, lo), hi), free=e.free,
-                                             tie=None, sigma=None)
+            entries[index[e.name]] = Entry(mine.declaration, min(max(e.value, lo), hi), e.free)
     return ParameterSet(tuple(entries)).resolved()
 
 
