@@ -69,17 +69,25 @@ class GaussNewtonResult:
     jacobian_at: np.ndarray
 
 
-def _step(r, J, damping):
-    """Gauss-Newton (or Levenberg-Marquardt) step and the parameters' sigmas.
+def _decompose(J):
+    """SVD of ``J`` with its columns scaled to unit norm: ``(d, U, s, Vt, keep)``.
 
-    Columns are scaled to unit norm; directions the data do not identify
-    (singular values below 1e-10 of the largest) take no step.
+    Directions the data do not identify (singular values below 1e-10 of the
+    largest) are marked off in ``keep``.
     """
-    m, n = J.shape
     d = np.linalg.norm(J, axis=0)
     d = np.where(d > 0, d, 1.0)
     U, s, Vt = np.linalg.svd(J / d, full_matrices=False)
-    keep = s > 1e-10 * s[0]
+    return d, U, s, Vt, s > 1e-10 * s[0]
+
+
+def _step(r, J, damping, parts):
+    """Gauss-Newton (or Levenberg-Marquardt) step and the parameters' sigmas.
+
+    ``parts`` is :func:`_decompose` of ``J``; unidentified directions take no step.
+    """
+    m, n = J.shape
+    d, U, s, Vt, keep = parts
     g = U.T @ r
     if damping:
         filt = np.where(keep, s / (s * s + damping), 0.0)
@@ -148,8 +156,11 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     # Jacobian from elsewhere is not trusted until a chord step has measured it)
     bend = 0.0 if x_J is x else np.inf
     chordable = True  # until a bend shows that chord steps would not end at the solution
+    parts = None
     while True:
-        step, sigma = _step(r, J, damping)
+        if parts is None or parts[0] is not J:
+            parts = (J, _decompose(J))
+        step, sigma = _step(r, J, damping, parts[1])
         small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
         if small and (x_J is x or bend <= step_tol):
             return GaussNewtonResult(x, cost, True, nfev, njev,

@@ -281,28 +281,28 @@ def initial_state(model: Model, layout: Layout, p, x0, A, b, H, h):
     if not layout.dynamic_groups:
         return Z0, G
     # the vectors every channel's row P_i meets: x0, x0', A b, b
-    A, b, H, h = (np.broadcast_to(m, (D,) + np.shape(m)[1:]) for m in (A, b, H, h))
+    A, b, H, h = (_lead(m, D) for m in (A, b, H, h))
     xdot0 = (A @ x0[:, :, None])[:, :, 0] + b
     vecs = np.stack((x0, xdot0, (A @ b[:, :, None])[:, :, 0], b), axis=2)      # (D, 4, 4)
-    AA = A @ A
-    eye = np.eye(_N_X)
-    for g in layout.dynamic_groups:
-        wn, zeta = model.dynamics(g).natural(p)
-        wn = np.broadcast_to(np.reshape(wn, (-1,)), (D,))
-        zeta = np.broadcast_to(np.reshape(zeta, (-1,)), (D,))
-        L = 2.0 * zeta * wn
-        W = wn * wn
-        K = AA + L[:, None, None] * A + W[:, None, None] * eye
-        chans = list(GROUPS[g])
-        # P K = W H_c  <=>  K^T P^T = W H_c^T, both channels of the group at once
-        Pg = np.linalg.solve(np.swapaxes(K, -1, -2), W[:, None, None] * np.swapaxes(H[:, chans, :], 1, 2))
-        PV = np.swapaxes(Pg, 1, 2) @ vecs                          # (D, channels, 4)
-        cc = h[:, chans] - (PV[:, :, 2] + L[:, None] * PV[:, :, 3]) / W[:, None]
-        idx = np.array([layout.slots[c] for c in chans])
-        Z0[:, idx] = PV[:, :, 0] + cc
-        Z0[:, idx + 1] = PV[:, :, 1] / wn[:, None]
-        G[idx] = Pg[0].T.real
-        G[idx + 1] = (Pg[0].T @ A[0]).real / wn[0].real
+    groups = layout.dynamic_groups
+    nat = [model.dynamics(g).natural(p) for g in groups]
+    wn = np.stack([_lead(np.reshape(w, (-1,)), D) for w, _ in nat])          # (groups, D)
+    zeta = np.stack([_lead(np.reshape(z, (-1,)), D) for _, z in nat])
+    L = 2.0 * zeta * wn
+    W = wn * wn
+    K = (A @ A)[None] + L[:, :, None, None] * A[None] + W[:, :, None, None] * np.eye(_N_X)
+    chans = np.array([GROUPS[g] for g in groups])                           # (groups, 2)
+    # P K = W H_c  <=>  K^T P^T = W H_c^T: every group's two channels in one solve
+    rhs = W[:, :, None, None] * np.swapaxes(H[:, chans, :], 0, 1).swapaxes(-1, -2)   # (groups, D, 4, 2)
+    Pg = np.linalg.solve(np.swapaxes(K, -1, -2), rhs)
+    PV = np.swapaxes(Pg, -1, -2) @ vecs[None]                              # (groups, D, 2, 4)
+    cc = np.swapaxes(h[:, chans], 0, 1) - (PV[..., 2] + L[:, :, None] * PV[..., 3]) / W[:, :, None]
+    for k, g in enumerate(groups):
+        idx = np.array([layout.slots[c] for c in GROUPS[g]])
+        Z0[:, idx] = PV[k, :, :, 0] + cc[k]
+        Z0[:, idx + 1] = PV[k, :, :, 1] / wn[k, :, None]
+        G[idx] = Pg[k, 0].T.real
+        G[idx + 1] = (Pg[k, 0].T @ A[0]).real / wn[k, 0].real
     return Z0, G
 
 
@@ -371,4 +371,10 @@ def initial_sensitivity(Z0: np.ndarray, G: np.ndarray, names, other: np.ndarray)
 
 def x0_of(vals, D):
     """The initial state ``v0, w0, q0, r0`` of every direction, shape ``(D, 4)``."""
-    return np.stack([np.broadcast_to(np.reshape(vals[n], (-1,)), (D,)) for n in STATE_NAMES], axis=1)
+    return np.stack([_lead(np.reshape(vals[n], (-1,)), D) for n in STATE_NAMES], axis=1)
+
+
+def _lead(a, D):
+    """``a`` with its leading axis broadcast to ``D`` (left alone when it has it)."""
+    a = np.asarray(a)
+    return a if a.shape[:1] == (D,) else np.broadcast_to(a, (D,) + a.shape[1:])
