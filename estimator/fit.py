@@ -102,7 +102,8 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
                 first = better_fit(first, _from_frequency(ideal, data, parameters_for(ideal, params),
                                                           weights, max_evaluations, keep))
             params = params.with_values(_clip(params, _movable(params, first, keep)))
-    result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings, newton_first=True)
+    result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
+                    newton_first=True)
     missed = missed_oscillation(result, data)
     if guess and (degenerate(result, data) or missed):
         retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
@@ -343,8 +344,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     e = data.y - pred.y
     R = np.mean(e ** 2, axis=0)
     inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
-    at = evaluate(jac_at)
-    Jw = at.jac * inv[None, :, None]
+    linear = evaluate(jac_at)                   # outputs and Jacobian where the covariance comes from
+    Jw = linear.jac * inv[None, :, None]
     rows = Jw.reshape(-1, P)
     A = rows.T @ rows
     B = (rows * np.tile(R * inv ** 2, data.n)[:, None]).T @ rows
@@ -369,8 +370,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         cost=float(res.cost), message=str(res.message), passes=passes,
         weighting="explicit" if weights is not None else "ml", warnings=tuple(warnings),
         states=None if pred.states is None else pred.states[:, :4].copy(),
-        linearisation=Linearisation(np.array(jac_at, dtype=float), at, (data.t, data.V, data.qbar, data.p),
-                                    data.vehicle))
+        linearisation=Linearisation(np.array(jac_at, dtype=float), linear,
+                                    (data.t, data.V, data.qbar, data.p), data.vehicle))
 
 
 def coloured_information(Jw2: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -226,11 +226,14 @@ def _maps(model, data, vals, Q, x_ref, h):
         mid = tuple((v[:-1], None if d is None else d[:-1]) for v, d in sample)
         return mid, sample, [m[:, 0] for m in maps], None
     ctx = sample_context(data)
-    if x_ref is not None or Q == 0:
-        eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
-        maps = affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps)
+
+    def every_sample(maps):
         sample = split_maps(maps, Q)
         return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
+
+    if x_ref is not None or Q == 0:
+        eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
+        return every_sample(affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps))
     value = split_maps(affine_maps(model, value_direction(vals), ctx), 0)
     # knots where a row of [A b; H h] h (vehicle, instrument inputs, direct outputs) changes
     (A, _), (b, _), (H, _), (hh, _) = (_mean(p) for p in value)
@@ -239,9 +242,7 @@ def _maps(model, data, vals, Q, x_ref, h):
     knots = knot_intervals(rows * h[:, None, None])
     at = np.unique(np.concatenate(([0, N - 1], knots, knots + 1)))
     if 2 * at.size > N:                  # the conditions vary too fast: every sample
-        maps = affine_maps(model, vals, ctx)
-        sample = split_maps(maps, Q)
-        return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
+        return every_sample(affine_maps(model, vals, ctx))
     ctx_at = Context(data.vehicle, data.V[None, at, None], data.qbar[None, at, None], data.p[None, at, None])
     maps = affine_maps(model, vals, ctx_at)
     tangents = [d for _, d in split_maps(maps, Q)]

@@ -90,7 +90,8 @@ class FitResult:
         ``q, r, ay, az`` -> :class:`ChannelStats`.
     converged : bool
     iterations : int
-        Jacobian evaluations over all passes (Gauss-Newton iterations).
+        Jacobian evaluations over all passes (0 when a refit on the same grid
+        reused the previous fit's Jacobian throughout).
     evaluations : int
         Model evaluations over all passes.
     cost : float
@@ -205,8 +206,9 @@ class FitResult:
         """Human-readable summary."""
         lines = [f"model: {self.model}",
                  f"span: {self.t[0]:.4f} - {self.t[-1]:.4f} s, {self.samples} samples; "
-                 f"{'converged' if self.converged else 'NOT converged'} after {self.iterations} "
-                 f"iterations ({self.passes} {'noise pass' if self.passes == 1 else 'noise passes'}, "
+                 f"{'converged' if self.converged else 'NOT converged'} after {self.evaluations} "
+                 f"model evaluations, {self.iterations} with the Jacobian "
+                 f"({self.passes} {'noise pass' if self.passes == 1 else 'noise passes'}, "
                  f"{self.weighting} weights, {self.fit_seconds * 1e3:.1f} ms): {self.message}",
                  "", f"{'parameter':<20}{'value':>14}{'sigma':>12}{'sigma %':>9}{'coloured':>11}  unit"]
         for e in self.parameters.entries:
