@@ -204,8 +204,7 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
                                  if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     lin = result.linearisation
-    same = (lin is not None and model == result.model and params.free_names == result.free_names
-            and lin.serves(data))         # the same grid: outputs and Jacobian there still hold
+    same = lin is not None and model == result.model and lin.serves(data, params)
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
                  kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma,
                  newton_first=True, known=lin if same else None)
@@ -259,6 +258,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     outputs: dict = {}
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}
     last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
+    made = {True: 0, False: 0}    # predictions computed, with and without the Jacobian
 
     def evaluate(v, jacobian=True):
         """Model at ``v``; the Jacobian only when asked (trial steps need none).
@@ -277,15 +277,17 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             while len(full) >= 2:   # keep the newest two: a rejected last trial leaves the solution
                 full.pop(next(iter(full)))
             full[key] = predict(model, params, data, v, jacobian=True, guess=last.get("states"))
+            made[True] += 1
             last["states"] = full[key].states
             return full[key]
         if key not in outputs:
             outputs.clear()
             outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
+            made[False] += 1
         return outputs[key]
 
     eager = model.linear and data.n * P <= 20000   # small problems: evaluate f and J together
-    iterations = evaluations = passes = 0
+    passes = 0
     res = None
     settled = weights is not None
     for passes in range(1, max_passes + 1):
@@ -312,8 +314,6 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
                 res = gauss_newton(fun_jac, x, lo, hi, jacobian_at=held)
-            iterations += res.njev
-            evaluations += res.nfev
             x = res.x
         if res is None or not res.converged:
             try:
@@ -323,8 +323,6 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
             except ValueError as exc:
                 raise FitError(f"the model cannot be evaluated at the starting values ({exc}); "
                                "give better guesses with --guess") from None
-            iterations += int(res.njev or 0)
-            evaluations += int(res.nfev)
             x = res.x
         if weights is not None:
             break
@@ -366,12 +364,13 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         model=model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
         t=data.t, y=data.y,
         prediction=pred.y, channels=channel_stats(data.y, e, np.where(np.isfinite(sig), sig, np.nan)),
-        converged=converged, iterations=iterations, evaluations=evaluations,
+        converged=converged, iterations=made[True], evaluations=made[True] + made[False],
         cost=float(res.cost), message=str(res.message), passes=passes,
         weighting="explicit" if weights is not None else "ml", warnings=tuple(warnings),
         states=None if pred.states is None else pred.states[:, :4].copy(),
         linearisation=Linearisation(np.array(jac_at, dtype=float), linear,
-                                    (data.t, data.V, data.qbar, data.p), data.vehicle))
+                                    (data.t, data.V, data.qbar, data.p), data.vehicle,
+                                    Linearisation.held_part(params)))
 
 
 def coloured_information(Jw2: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -57,17 +57,28 @@ class Linearisation:
     grid : tuple of ndarray
         ``t, V, qbar, p`` of the data.
     vehicle : Vehicle
+    held : tuple
+        What the outputs read of the parameter set besides ``theta``:
+        :meth:`held_part`.
     """
 
     theta: np.ndarray
     prediction: object
     grid: tuple
     vehicle: object
+    held: tuple
 
-    def serves(self, data) -> bool:
-        """Whether ``data`` lie on the same grid, in the same conditions, for the same vehicle."""
-        return data.vehicle == self.vehicle and all(
-            np.array_equal(a, b) for a, b in zip(self.grid, (data.t, data.V, data.qbar, data.p)))
+    @staticmethod
+    def held_part(params: ParameterSet) -> tuple:
+        """Per parameter its name, whether it is free, its tie, and its value when fixed."""
+        return tuple((e.name, e.free, e.tie, None if e.free or e.tie is not None else e.value)
+                     for e in params.entries)
+
+    def serves(self, data, params: ParameterSet) -> bool:
+        """Whether ``data`` lie on the same grid, in the same conditions, for the same vehicle,
+        and ``params`` hold the same fixed values, ties and free parameters."""
+        return (data.vehicle == self.vehicle and self.held_part(params) == self.held
+                and all(np.array_equal(a, b) for a, b in zip(self.grid, (data.t, data.V, data.qbar, data.p))))
 
 
 @dataclass(frozen=True)

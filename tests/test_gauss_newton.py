@@ -60,8 +60,8 @@ def test_a_step_across_a_bound_ends_unconverged_inside_the_bounds():
 def test_an_uphill_start_ends_unconverged_at_the_best_point_seen():
     fun, jac = _problem(5)
     start = np.array([3.0, 1.7, 1.9])                            # far off in frequency: steps go uphill
-    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, np.full(3, -np.inf), np.full(3, np.inf),
-                       max_evaluations=6)
+    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, np.full(3, -np.inf),
+                       np.full(3, np.inf), max_evaluations=6)
     best_seen = 0.5 * np.sum(fun(start) ** 2)
     assert out.cost <= best_seen
     if not out.converged:
@@ -123,8 +123,16 @@ def test_the_previous_jacobian_serves_only_on_the_same_grid():
     sim = sc.run(seed=3, noisy=True)
     data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
     first = fit_case(sc, data, "instrument")
-    assert first.linearisation is not None and first.linearisation.serves(data)
+    lin = first.linearisation
+    assert lin is not None and lin.serves(data, first.parameters)
     other = FlightData(sim.t, sim.y, sim.V * 1.001, sim.qbar, sim.p, sc.vehicle)   # other conditions
-    assert not first.linearisation.serves(other)
+    assert not lin.serves(other, first.parameters)
     again = refit(first, other, weights=sc.fit["weights"])
     assert again.converged and again.iterations >= 1    # a Jacobian of its own
+    # another fixed value: the outputs differ, so the old ones must not serve
+    changed = first.parameters.with_value("Cmq", 2 * first.value("Cmq"))
+    assert not lin.serves(data, changed)
+    moved = refit(replace(first, parameters=changed), data, weights=sc.fit["weights"])
+    fresh = refit(replace(first, parameters=changed, linearisation=None), data, weights=sc.fit["weights"])
+    assert moved.iterations >= 1
+    np.testing.assert_allclose(moved.prediction, fresh.prediction, rtol=0, atol=1e-9)
