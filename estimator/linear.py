@@ -332,6 +332,11 @@ def sample_context(data: FlightData) -> Context:
                    data.p[None, :, None])
 
 
+def first_context(data: FlightData) -> Context:
+    """The first sample's conditions, shaped ``(1, 1, 1)`` (constant conditions: all of them)."""
+    return Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None], data.p[:1, None, None])
+
+
 def spectral_bound(model: Model, layout: Layout, p, M: np.ndarray) -> np.ndarray:
     """Upper bound of the spectral radius of each ``M[k]`` (1/s)."""
     A = M[:, :4, :4]

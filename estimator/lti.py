@@ -19,15 +19,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from .effects.base import Context
-from .linear import (Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
-                     initial_state, parameter_columns, split_maps, x0_of)
-from .vehicle import GROUPS
+from .linear import (Layout, LinearSystem, affine_maps, directional_values, first_context,
+                     initial_sensitivity, initial_state, parameter_columns, split_maps, x0_of)
 
 
 def applies(model, data) -> bool:
     """Constant ``V, qbar, p``, uniform sampling, a linear model without delays."""
-    if not model.linear or data.n < 2 or any(model.delay(g) is not None for g in GROUPS):
+    if not model.linear or data.n < 2 or model.delayed:
         return False
     return data.constant_conditions and data.uniform_sampling
 
@@ -65,8 +63,7 @@ def predict_constant(model, pset, data, theta, jacobian):
     layout = Layout.of(model)
     nz = layout.nz
     vals = directional_values(pset, theta, cols)
-    ctx = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None], data.p[:1, None, None])
-    maps = affine_maps(model, vals, ctx)
+    maps = affine_maps(model, vals, first_context(data))
     split = split_maps(maps, Q)
     system = LinearSystem(model, layout, vals, split, split, Q)
     Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *(m[:, 0] for m in maps))

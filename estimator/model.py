@@ -83,6 +83,11 @@ class Model:
     def delay(self, group: str) -> Effect | None:
         return self._stage_effect(Stage.DELAY, group)
 
+    @property
+    def delayed(self) -> bool:
+        """True when any instrument group has a delay."""
+        return any(e.stage == Stage.DELAY for e in self.instances)
+
     def _stage_effect(self, stage: Stage, group: str) -> Effect | None:
         for e in self.instances:
             if e.stage == stage and e.group == group:

@@ -16,9 +16,9 @@ import numpy as np
 
 from . import lti, propagate
 from .effects.base import Context
-from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, initial_sensitivity,
-                     initial_state, parameter_columns, sample_context, spectral_bound, split_maps,
-                     value_direction, x0_of)
+from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_values, first_context,
+                     initial_sensitivity, initial_state, parameter_columns, sample_context, spectral_bound,
+                     split_maps, value_direction, x0_of)
 from .model import Model
 from .parameters import ParameterSet
 from .vehicle import GROUPS, FlightData
@@ -218,8 +218,7 @@ def _maps(model, data, vals, Q, x_ref, h):
     """
     N = data.n
     if x_ref is None and data.constant_conditions:   # the same system at every sample: once
-        ctx1 = Context(data.vehicle, data.V[:1, None, None], data.qbar[:1, None, None], data.p[:1, None, None])
-        maps = affine_maps(model, vals, ctx1)
+        maps = affine_maps(model, vals, first_context(data))
         one = split_maps(maps, Q)
         sample = tuple((np.broadcast_to(v, (N,) + v.shape[1:]),
                         None if d is None else np.broadcast_to(d, (N,) + d.shape[1:])) for v, d in one)
@@ -335,7 +334,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
         S = propagate.recur_affine(Phi, g, S0)
 
     N = data.n
-    if not any(model.delay(g) is not None for g in GROUPS):   # every channel reads Z[k]
+    if not model.delayed:                    # every channel reads Z[k]
         y = np.einsum("kcj,kj->kc", system.C, z)
         jac = None
         if jacobian:

@@ -49,9 +49,9 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
         return _expm(F[0])[None]                    # one matrix: Pade with scaling and squaring
     if np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
         return np.broadcast_to(_expm(F[0]), F.shape).copy()   # constant conditions
-    d = balancing(F[0])
-    f = F * (np.ldexp(1.0, -s)[:, None, None] * (d[None, :] / d[:, None]))    # D^-1 F D / 2**s
-    out = taylor_batch(f, taylor_degree(float(np.max(np.abs(f).sum(axis=1)))))
+    bal, unbal = balancing(F[0])
+    f = F * (np.ldexp(1.0, -s)[:, None, None] * bal)             # D^-1 F D / 2**s
+    out = taylor_batch(f, series_degree(f))
     smax = int(s.max()) if K else 0
     for i in range(smax):
         sel = s > i
@@ -59,20 +59,27 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
             out = out @ out
         else:
             out[sel] = out[sel] @ out[sel]
-    return out * (d[:, None] / d[None, :])
+    return out * unbal
 
 
-def balancing(F0: np.ndarray) -> np.ndarray:
-    """Diagonal ``d`` (powers of 2) with ``D^-1 F0 D`` balanced (LAPACK ``gebal``).
+def balancing(F0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Elementwise factors of ``X -> D^-1 X D`` and back, with ``D^-1 F0 D`` balanced.
 
-    The state mixes m/s and rad/s, so ``F`` has entries near ``V h`` beside
-    ones near ``h``; balanced, its norm falls to near its spectral radius
-    and the series needs fewer terms.  ``expm(F) = D expm(D^-1 F D) D^-1``
-    exactly: the scaling by powers of 2 loses nothing.
+    ``D`` is the diagonal of powers of 2 from LAPACK ``gebal``.  The state mixes
+    m/s and rad/s, so ``F`` has entries near ``V h`` beside ones near ``h``;
+    balanced, its norm falls to near its spectral radius and the series needs
+    fewer terms.  ``expm(F) = D expm(D^-1 F D) D^-1`` exactly: the scaling by
+    powers of 2 loses nothing.
     """
-    if not np.all(np.isfinite(F0)):
-        return np.ones(F0.shape[-1])
-    return matrix_balance(F0, permute=False, separate=True)[1][0]
+    d = np.ones(F0.shape[-1])
+    if np.all(np.isfinite(F0)):
+        d = matrix_balance(F0, permute=False, separate=True)[1][0]
+    return d[None, :] / d[:, None], d[:, None] / d[None, :]
+
+
+def series_degree(f: np.ndarray) -> int:
+    """:func:`taylor_degree` for the largest 1-norm of the stack ``f``."""
+    return taylor_degree(float(np.max(np.abs(f).sum(axis=1))))
 
 
 def taylor_batch(f: np.ndarray, m: int) -> np.ndarray:
@@ -246,8 +253,7 @@ def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
         return (_expm(F[0]) if Q == 0 else X[:n, :n])[None], L
     s = np.zeros(F.shape[0], dtype=int) if s is None else s
     scale = np.ldexp(1.0, -s)
-    d = balancing(F[0])
-    bal = d[None, :] / d[:, None]                        # D^-1 X D, elementwise
+    bal, unbal = balancing(F[0])
     f = F * (scale[:, None, None] * bal)
     e = E * (scale[:, None, None, None] * bal)
     T = np.broadcast_to(np.eye(F.shape[-1]), F.shape).copy()      # f^(n-1)/(n-1)!
@@ -256,7 +262,7 @@ def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
     total = np.zeros(E.shape)
     fq = f[:, None]
     # the derivative's series trails the exponential's by one power: one term more
-    for k in range(1, taylor_degree(float(np.max(np.abs(f).sum(axis=1)))) + 2):
+    for k in range(1, series_degree(f) + 2):
         Y = fq @ Y
         Y += e @ T[:, None]
         Y /= k
@@ -269,7 +275,6 @@ def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
         X, Lx = expf[sel], total[sel]
         total[sel] = X[:, None] @ Lx + Lx @ X[:, None]
         expf[sel] = X @ X
-    unbal = d[:, None] / d[None, :]
     return expf * unbal, total * unbal
 
 

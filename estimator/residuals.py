@@ -114,11 +114,11 @@ def vehicle_matrix(model: Model, params: ParameterSet, data: FlightData) -> np.n
 
 def modes(model: Model, params: ParameterSet, data: FlightData) -> tuple[Mode, ...]:
     """Body-axis lateral modes, fastest first, with their histories over the span."""
+    A = vehicle_matrix(model, params, data)
     if data.constant_conditions:                                        # one matrix serves every sample
-        A = vehicle_matrix(model, params, data.span(data.t[0], data.t[1]))[:1]
-        lam = np.repeat(np.linalg.eigvals(A), data.n, axis=0)
+        lam = np.repeat(np.linalg.eigvals(A[:1]), data.n, axis=0)
     else:
-        lam = np.linalg.eigvals(vehicle_matrix(model, params, data))    # (N, 4)
+        lam = np.linalg.eigvals(A)                                      # (N, 4)
     lam = np.where(lam.imag >= 0, lam, np.conj(lam))                    # one of each pair
     order = np.argsort(-np.abs(lam.imag), axis=1)
     lam = np.take_along_axis(lam, order, axis=1)[:, [0, 2]]             # two distinct modes
