@@ -25,7 +25,7 @@ from .parameters import Entry, ParameterSet
 from .predict import predict
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
-from .start import dominant_frequency, frequency_guess, noise_floor, starting_values
+from .start import channel_sigmas, dominant_frequency, frequency_guess, starting_values
 from .vehicle import CHANNELS, FlightData
 
 _SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes (at least)
@@ -92,7 +92,7 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         raise FitError("no free parameter to fit")
     warnings: list[str] = []
     if guess:
-        params = starting_values(model, data, params, keep)
+        params = starting_values(model, data, params, keep, weights)
         ideal = ideal_sensor_model(model)
         lag_free = set(params.free_names) - {p.name for p in ideal.declarations}
         if ideal.effects != model.effects and lag_free:
@@ -242,18 +242,17 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     P = len(names)
     lo, hi = params.bounds()
     x = _interior(params.vector(), lo, hi)
-    scale_y = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
-    floor = 1e-8 * scale_y + 1e-15
     if weights is not None:
         w = np.array([float(weights.get(c, 0.0)) for c in CHANNELS])
         if np.any(w < 0) or not np.any(w > 0):
             raise FitError("weights must be non-negative with at least one positive")
-        sig = np.where(w > 0, 1.0 / np.sqrt(np.where(w > 0, w, 1.0)), np.inf)
         max_passes = 1
-    elif sigma is not None:
+    scale_y = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
+    floor = 1e-8 * scale_y + 1e-15      # a noiseless channel still counts
+    if weights is None and sigma is not None:
         sig = np.maximum(np.asarray(sigma, dtype=float), floor)
     else:
-        sig = np.maximum(noise_floor(data.y), floor)
+        sig = channel_sigmas(data.y, weights)
 
     outputs: dict = {}
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}

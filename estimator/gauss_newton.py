@@ -34,6 +34,12 @@ CHORD = 5.0
 MAX_CHORDS = 2
 """Chord steps in a row before the Jacobian is evaluated afresh."""
 
+REACH = 2.0
+"""A Jacobian the fit evaluated itself lies within this many sigmas of its solution at the
+end: the covariance, and later fits on the same grid, start from it.  A chord step that
+converges farther away is followed by a fresh Jacobian.  (A Jacobian handed in, ``jacobian_at``,
+is kept wherever its bend shows that it serves.)"""
+
 MAX_REJECTED = 4
 """Rejected (uphill) steps before giving up; each one raises the damping tenfold."""
 
@@ -117,7 +123,8 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     relative change times a sigma: that change (the ``bend``) is estimated
     from how far the residuals departed from the linear prediction, and a
     bend above ``step_tol`` calls for a fresh Jacobian before the end, and
-    for plain Gauss-Newton steps from then on.
+    for plain Gauss-Newton steps from then on.  So does a Jacobian more than
+    ``REACH`` sigmas from the point where the test is met.
 
     Parameters
     ----------
@@ -142,9 +149,10 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     GaussNewtonResult
     """
     x = np.asarray(x0, dtype=float)
+    handed = jacobian_at is not None   # while true, the Jacobian at hand was handed in
     if jacobian_at is None or np.array_equal(jacobian_at, x):
         r, J = evaluate(x, True)
-        x_J, njev = x, 1
+        x_J, njev = x, 0 if handed else 1
     else:
         r, J = evaluate(x, False)[0], evaluate(np.asarray(jacobian_at, dtype=float), True)[1]
         x_J, njev = jacobian_at, 0
@@ -162,7 +170,9 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
             parts = (J, _decompose(J))
         step, sigma = _step(r, J, damping, parts[1])
         small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
-        if small and (x_J is x or bend <= step_tol):
+        near_end = handed or np.all(np.abs(x - x_J) <= REACH * sigma)
+        reached = x_J is x or (bend <= step_tol and near_end)
+        if small and reached:
             return GaussNewtonResult(x, cost, True, nfev, njev,
                                      f"the next step is below {step_tol:g} of every sigma", x_J)
         if nfev >= max_evaluations:
@@ -170,7 +180,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         near = np.all(np.abs(x - x_J) <= CHORD * sigma)
         if x_J is not x and (small or chords >= MAX_CHORDS or damping or not near):
             r, J = evaluate(x, True)      # the Jacobian here: the one at hand is too far or bent
-            x_J, chords, bend = x, 0, 0.0
+            x_J, chords, bend, handed = x, 0, 0.0, False
             nfev += 1
             njev += 1
             continue
@@ -192,7 +202,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
             if short:
                 chords += 1
             else:
-                J, x_J, chords = J_new, x, 0
+                J, x_J, chords, handed = J_new, x, 0, False
                 njev += 1
             damping = 0.0
             continue

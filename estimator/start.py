@@ -4,8 +4,10 @@ The coefficients come from an equation-error regression (Klein & Morelli,
 ch. 5): the measured rates are differentiated after smoothing, the
 accelerometers give the incidence angles through the force equations, and
 the moment equations are then linear in the coefficients.  The initial state
-comes from the first samples.  The instruments' lag biases these values,
-which only have to lie in the output-error fit's basin.
+comes from the first samples, then (linear models) from the least-squares
+fit of the whole window with those coefficients: the outputs are affine in
+the state, so that fit is one prediction.  The instruments' lag biases the
+coefficients' guesses, which only have to lie in the output-error fit's basin.
 """
 
 from __future__ import annotations
@@ -16,7 +18,9 @@ import numpy as np
 
 from .model import Model
 from .parameters import ParameterSet
-from .vehicle import FlightData
+from .predict import predict
+from .rigid_body import STATE_NAMES
+from .vehicle import CHANNELS, FlightData
 
 
 def noise_floor(y: np.ndarray) -> np.ndarray:
@@ -42,6 +46,17 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
         keep = np.abs(d4[:, c]) <= 5 * mad[c] if mad[c] > 0 else slice(None)
         out[c] = np.sqrt(np.mean(d4[keep, c] ** 2) / 70.0)
     return out
+
+
+def channel_sigmas(y: np.ndarray, weights=None) -> np.ndarray:
+    """Per-channel scale of the residuals: ``1 / sqrt(weight)`` for explicit
+    ``weights`` (infinite where a weight is 0), else the noise floor (at least
+    1e-8 of the channel's spread)."""
+    if weights is not None:
+        w = np.array([float(weights.get(c, 0.0)) for c in CHANNELS])
+        return np.where(w > 0, 1.0 / np.sqrt(np.where(w > 0, w, 1.0)), np.inf)
+    spread = np.sqrt(np.mean((y - y.mean(axis=0)) ** 2, axis=0))
+    return np.maximum(noise_floor(y), 1e-8 * spread + 1e-15)
 
 
 def _smooth(y: np.ndarray, t: np.ndarray):
@@ -211,8 +226,55 @@ def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:
     return out
 
 
+def fitted_state(model: Model, data: FlightData, params: ParameterSet, free, weights=None) -> ParameterSet:
+    """``params`` with the initial-state values among ``free`` that fit the data
+    best, every other value as it is.
+
+    For a linear model the outputs are affine in ``v0, w0, q0, r0`` (the
+    instruments start in steady state, affine in the state too), so one
+    prediction with the state's sensitivities gives the least-squares state
+    exactly.  The first samples cannot: the instruments lag, and a local fit
+    of a fast oscillation is biased.  A nonlinear model, or a prediction that
+    fails or is not finite, keeps the values given.
+
+    Parameters
+    ----------
+    model : Model
+    data : FlightData
+    params : ParameterSet
+        Every value as the fit will start from it.
+    free : collection of str
+        The state names that may be replaced (free, and not given by the user).
+    weights : mapping, optional
+        The fit's explicit weights; default the noise floor (maximum likelihood).
+    """
+    states = [k for k in params.free_names if k in STATE_NAMES and k in free]
+    if not model.linear or not states:
+        return params
+    only = params
+    for k in params.free_names:
+        if k not in states:
+            only = only.fixed(k)
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            pred = predict(model, only, data, only.vector(), jacobian=True)
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+        return params
+    inv = 1.0 / channel_sigmas(data.y, weights)
+    r = ((data.y - pred.y) * inv).ravel()
+    J = (pred.jac * inv[None, :, None]).reshape(-1, len(states))
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+        return params
+    step = np.linalg.lstsq(J, r, rcond=1e-10)[0]
+    values = {}
+    for k, d in zip(only.free_names, step):
+        lo, hi = params[k].declaration.bounds
+        values[k] = min(max(params[k].value + d, lo), hi)
+    return params.with_values(values)
+
+
 def starting_values(model: Model, data: FlightData, params: ParameterSet,
-                    keep=()) -> ParameterSet:
+                    keep=(), weights=None) -> ParameterSet:
     """Fill the free parameters not named in ``keep`` with data-based guesses.
 
     Parameters
@@ -223,6 +285,9 @@ def starting_values(model: Model, data: FlightData, params: ParameterSet,
         Current values; fixed parameters and those in ``keep`` stay as they are.
     keep : iterable of str
         Names whose values the user gave.
+    weights : mapping, optional
+        The fit's explicit weights (default: maximum likelihood), for the
+        initial state's least-squares fit (:func:`fitted_state`).
     """
     keep = set(keep)
     free = set(params.free_names) - keep
@@ -230,4 +295,5 @@ def starting_values(model: Model, data: FlightData, params: ParameterSet,
     guesses = {k: v for k, v in equation_error(data, params, smoothed).items() if k in free}
     out = params.with_values(guesses)
     state = {k: v for k, v in initial_state(data, out, smoothed).items() if k in free}
-    return out.with_values({k: v for k, v in state.items() if np.isfinite(v)})
+    out = out.with_values({k: v for k, v in state.items() if np.isfinite(v)})
+    return fitted_state(model, data, out, free, weights)

@@ -193,3 +193,30 @@ def test_the_starting_values_smoother_is_scipys_savitzky_golay_filter():
         y = rng.normal(size=(n, 4)).cumsum(axis=0)
         ref = savgol_filter(y, window, 3, axis=0)
         assert np.abs(savgol(y, window, 3) - ref).max() <= 1e-12 * np.abs(ref).max()
+
+
+def test_the_initial_state_is_the_least_squares_state_of_the_whole_window():
+    from estimator.start import fitted_state, initial_state
+    from helpers import at_truth
+    model = Model(("gyro_dynamics", "accel_dynamics"))
+    lag = {"gyro_wn": 120.0, "gyro_zeta": 0.5, "accel_wn": 150.0, "accel_zeta": 0.6}
+    states = ("v0", "w0", "q0", "r0")
+    # noiseless, coefficients at the truth: the outputs are affine in the state, so exact
+    data, _, true = simulated(model.effects, lag, duration=0.3)
+    ps = at_truth(model, true)
+    first = initial_state(data, ps)      # from the first samples: the instruments lag
+    ps = ps.with_values(first)
+    got = fitted_state(model, data, ps, set(states))
+    for k in states:
+        assert got[k].value == pytest.approx(true[k], abs=1e-4 * (1 + abs(true[k])))
+    assert max(abs(first[k] - true[k]) for k in states) > 0.1
+    # noisy: within the cold fit's sigmas of the truth; names not offered stay as given
+    data, _, true = simulated(model.effects, lag, duration=0.3, noise=NOISE, seed=2)
+    start = at_truth(model, true).with_values(first)
+    cold = fit(model, data, start)
+    got = fitted_state(model, data, start, set(states))
+    for k in states:
+        assert abs(got[k].value - true[k]) < 4 * cold.sigma(k), k
+    got = fitted_state(model, data, start, {"w0", "q0"})
+    assert got["v0"].value == first["v0"] and got["r0"].value == first["r0"]
+    assert got["w0"].value != first["w0"]

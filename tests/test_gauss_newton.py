@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from estimator.fit import refit
-from estimator.gauss_newton import STEP_TOL, gauss_newton
+from estimator.gauss_newton import REACH, STEP_TOL, gauss_newton
 from estimator.vehicle import FlightData
 from service.table1 import fit_case, load_table1
 
@@ -84,6 +84,19 @@ def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
         assert abs(warm.value(n) - cold.value(n)) <= 2 * STEP_TOL * cold.sigma(n), n
         # the covariance may come from the Jacobian one short (chord) step before the solution
         assert abs(warm.sigma(n) / cold.sigma(n) - 1) < 5e-3, n
+
+
+def test_a_cold_fit_hands_on_a_jacobian_from_within_reach_of_its_solution():
+    # its last chord step may be long (2-3 sigmas on Table 1 from the least-squares start):
+    # the Jacobian kept for the covariance and later refits is evaluated again nearer
+    sc = load_table1()
+    for seed in (0, 3):
+        sim = sc.run(seed=seed, noisy=True)
+        cold = fit_case(sc, FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle), "instrument")
+        assert cold.converged
+        sigma = np.array([cold.sigma(n) for n in cold.free_names])
+        x = np.array([cold.value(n) for n in cold.free_names])
+        assert np.all(np.abs(cold.linearisation.theta - x) <= REACH * sigma)
 
 
 def test_a_chord_step_ends_a_warm_fit_without_a_last_jacobian_and_agrees_with_a_fresh_one():
