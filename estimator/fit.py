@@ -25,8 +25,8 @@ from .parameters import Entry, ParameterSet
 from .predict import predict
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
-from .start import channel_sigmas, dominant_frequency, frequency_guess, starting_values
-from .vehicle import CHANNELS, FlightData
+from .start import channel_sigmas, dominant_frequency, frequency_guess, residual_floor, starting_values
+from .vehicle import FlightData
 
 _SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes (at least)
 
@@ -101,7 +101,7 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
             if degenerate(first, data):
                 first = better_fit(first, _from_frequency(ideal, data, parameters_for(ideal, params),
                                                           weights, max_evaluations, keep))
-            params = params.with_values(_clip(params, _movable(params, first, keep)))
+            params = params.with_values(params.clipped(_movable(params, first, keep)))
     result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
                     newton_first=True)
     missed = missed_oscillation(result, data)
@@ -180,7 +180,7 @@ def _from_frequency(model, data, params, weights, max_evaluations, keep, max_pas
     if "Cma" not in guess:
         return None
     try:
-        return _solve(model, data, params.with_values(_clip(params, guess)), weights, max_passes,
+        return _solve(model, data, params.with_values(params.clipped(guess)), weights, max_passes,
                       max_evaluations, [])
     except SpinfitError:
         return None
@@ -215,14 +215,6 @@ def _timed(result: FitResult, seconds: float) -> FitResult:
     return replace(result, fit_seconds=seconds)
 
 
-def _clip(params: ParameterSet, values: Mapping[str, float]) -> dict:
-    out = {}
-    for k, v in values.items():
-        lo, hi = params[k].declaration.bounds
-        out[k] = min(max(v, lo), hi)
-    return out
-
-
 def _interior(x, lo, hi):
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     return np.clip(x, lo + 1e-10 * span, hi - 1e-10 * span)
@@ -243,16 +235,12 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     lo, hi = params.bounds()
     x = _interior(params.vector(), lo, hi)
     if weights is not None:
-        w = np.array([float(weights.get(c, 0.0)) for c in CHANNELS])
-        if np.any(w < 0) or not np.any(w > 0):
-            raise FitError("weights must be non-negative with at least one positive")
         max_passes = 1
-    scale_y = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
-    floor = 1e-8 * scale_y + 1e-15      # a noiseless channel still counts
+    floor = residual_floor(data.y)
     if weights is None and sigma is not None:
         sig = np.maximum(np.asarray(sigma, dtype=float), floor)
     else:
-        sig = channel_sigmas(data.y, weights)
+        sig = channel_sigmas(data.y, weights)       # checks explicit weights
 
     outputs: dict = {}
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}

@@ -223,6 +223,14 @@ class ParameterSet(Mapping[str, Entry]):
             entries[self._index[k]] = Entry(e.declaration, v, e.free, e.tie, e.sigma)
         return ParameterSet(tuple(entries)).resolved()
 
+    def clipped(self, values: Mapping[str, float]) -> dict[str, float]:
+        """``values`` moved into their parameters' bounds (for :meth:`with_values`)."""
+        out = {}
+        for k, v in values.items():
+            lo, hi = self[k].declaration.bounds
+            out[k] = min(max(float(v), lo), hi)
+        return out
+
     def fixed(self, name: str, value: float | None = None) -> "ParameterSet":
         """Fix a parameter at ``value`` (or its current value); a tie is released."""
         out = self.untied(name)

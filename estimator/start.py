@@ -16,6 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .errors import FitError
 from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
@@ -48,15 +49,28 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
     return out
 
 
+def residual_floor(y: np.ndarray) -> np.ndarray:
+    """The smallest residual scale per channel, 1e-8 of its spread: a noiseless
+    channel still counts."""
+    return 1e-8 * np.sqrt(np.mean((y - y.mean(axis=0)) ** 2, axis=0)) + 1e-15
+
+
 def channel_sigmas(y: np.ndarray, weights=None) -> np.ndarray:
     """Per-channel scale of the residuals: ``1 / sqrt(weight)`` for explicit
     ``weights`` (infinite where a weight is 0), else the noise floor (at least
-    1e-8 of the channel's spread)."""
+    :func:`residual_floor`).
+
+    Raises
+    ------
+    FitError
+        A negative weight, or none positive.
+    """
     if weights is not None:
         w = np.array([float(weights.get(c, 0.0)) for c in CHANNELS])
+        if np.any(w < 0) or not np.any(w > 0):
+            raise FitError("weights must be non-negative with at least one positive")
         return np.where(w > 0, 1.0 / np.sqrt(np.where(w > 0, w, 1.0)), np.inf)
-    spread = np.sqrt(np.mean((y - y.mean(axis=0)) ** 2, axis=0))
-    return np.maximum(noise_floor(y), 1e-8 * spread + 1e-15)
+    return np.maximum(noise_floor(y), residual_floor(y))
 
 
 def _smooth(y: np.ndarray, t: np.ndarray):
@@ -266,11 +280,8 @@ def fitted_state(model: Model, data: FlightData, params: ParameterSet, free, wei
     if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
         return params
     step = np.linalg.lstsq(J, r, rcond=1e-10)[0]
-    values = {}
-    for k, d in zip(only.free_names, step):
-        lo, hi = params[k].declaration.bounds
-        values[k] = min(max(params[k].value + d, lo), hi)
-    return params.with_values(values)
+    moved = {k: params[k].value + d for k, d in zip(only.free_names, step)}
+    return params.with_values(params.clipped(moved))
 
 
 def starting_values(model: Model, data: FlightData, params: ParameterSet,

@@ -140,12 +140,9 @@ def warm_parameters(template: ParameterSet, previous: ParameterSet, data: Flight
     previous window's initial state belongs to its own first sample, so the
     state is taken from this window's first samples instead.
     """
-    values = {}
-    for name in template.free_names:
-        if name in previous and name not in STATE_NAMES:
-            lo, hi = template[name].declaration.bounds
-            values[name] = min(max(previous[name].value, lo), hi)
-    out = template.with_values(values)
+    carried = {name: previous[name].value for name in template.free_names
+               if name in previous and name not in STATE_NAMES}
+    out = template.with_values(template.clipped(carried))
     free = set(out.free_names) - set(keep)
     state = {k: v for k, v in initial_state(data, out).items() if k in free and np.isfinite(v)}
     return out.with_values(state)
