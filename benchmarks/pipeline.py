@@ -70,6 +70,13 @@ def main(window: float, step: float):
     print(f"wall time {wall:.1f} s: {flight / wall:.2f} s of flight per s of wall time "
           f"({len(state) / 1e6:.1f} MB of REST state, {rrd / 1e6:.1f} MB .rrd)")
     print(f"window fit time: median {np.median(fit_s) * 1e3:.1f} ms, p95 {np.percentile(fit_s, 95) * 1e3:.1f} ms")
+    jac = np.array([r.summary["iterations"] for r in results])
+    evals = np.array([r.summary["evaluations"] for r in results])
+    t = np.array([r.t_start for r in results])
+    for name, sel in (("first 3 s", t < 3.0), ("3 s to the end", t >= 3.0)):
+        print(f"  {name}: {sel.sum()} windows, median fit {np.median(fit_s[sel]) * 1e3:.1f} ms, "
+              f"{jac[sel].mean():.2f} predictions with the Jacobian and {(evals - jac)[sel].mean():.2f} "
+              f"without per window, {(jac[sel] == 0).sum()} windows without a Jacobian of their own")
     print(f"to keep up with real time at this step a window must fit in {step * 1e3:.0f} ms")
 
 

@@ -25,6 +25,7 @@ from .parameters import Entry, ParameterSet
 from .predict import predict
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
+from .slide import slid
 from .start import channel_sigmas, dominant_frequency, frequency_guess, residual_floor, starting_values
 from .vehicle import FlightData
 
@@ -191,7 +192,9 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
 
     For a span that starts inside the previous one (a sliding window), the
     initial state comes from the previous fit's state history at the new
-    start; otherwise from the new data's first samples.
+    start, and the previous outputs and Jacobian slide on to the new span
+    (:func:`estimator.slide.slid`); otherwise from the new data's first
+    samples.  On the same grid the previous Jacobian serves as it is.
     """
     model = model or result.model
     t0 = time.perf_counter()
@@ -204,10 +207,17 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
                                  if k in params.free_names and np.isfinite(v)})
     sigma = None if kw.get("weights") else [c.sigma for c in result.channels.values()]
     lin = result.linearisation
-    same = lin is not None and model == result.model and lin.serves(data, params)
+    known = None
+    if lin is not None and model == result.model:
+        if lin.serves(data, params):          # the same grid: another noise realisation
+            known = lin
+        else:                                 # the next sliding window: start where it slid to
+            known = slid(lin, model, params, data)
+            if known is not None:
+                params = params.with_values(dict(zip(params.free_names, known.theta)))
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
                  kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma,
-                 newton_first=True, known=lin if same else None)
+                 newton_first=True, known=known)
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -357,7 +367,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         states=None if pred.states is None else pred.states[:, :4].copy(),
         linearisation=Linearisation(np.array(jac_at, dtype=float), linear,
                                     (data.t, data.V, data.qbar, data.p), data.vehicle,
-                                    Linearisation.held_part(params)))
+                                    Linearisation.held_part(params),
+                                    solution=(np.array(x, dtype=float), pred)))
 
 
 def coloured_information(Jw2: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -54,6 +54,8 @@ def predict_constant(model, pset, data, theta, jacobian):
     y : ndarray (N, 4)
     jac : ndarray (N, 4, P) or None
     z : ndarray (N, nz)
+    S : ndarray (N, nz, P) or None
+        ``dz/dtheta``.
     """
     names = pset.free_names
     P = len(names)
@@ -73,7 +75,7 @@ def predict_constant(model, pset, data, theta, jacobian):
     N = data.n
     if not jacobian:
         z = powers_applied(expm(M * h), Z0[0].real[:, None], N)[:, :, 0]
-        return z @ C.T, None, z
+        return z @ C.T, None, z, None
 
     # the block-triangular generator of states and sensitivities
     E = system.dM_times(np.eye(nz), np.zeros(nz, dtype=int))  # (nz, nz, Q): column i of dM_q
@@ -94,10 +96,13 @@ def predict_constant(model, pset, data, theta, jacobian):
     X0[:nz, 1:] = S0[:, states]
     X = powers_applied(B, X0, N)                              # (N, n_b, 1 + states)
     z = X[:, :nz, 0]
+    S = np.empty((N, nz, P))
+    S[:, :, other] = X[:, nz:, 0].reshape(N, Q, nz).transpose(0, 2, 1)
+    S[:, :, states] = X[:, :nz, 1:]
     Y = np.kron(np.eye(1 + Q), C) @ X                         # C applied to every block
     y = Y[:, :4, 0]
     jac = np.empty((N, 4, P))
     jac[:, :, other] = Y[:, 4:, 0].reshape(N, Q, 4).transpose(0, 2, 1)
     jac[:, :, states] = Y[:, :4, 1:]
     jac[:, :, other] += system.dC_times(z, np.zeros(N, dtype=int))   # (N, 4, Q)
-    return y, jac, z
+    return y, jac, z, S

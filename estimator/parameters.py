@@ -238,6 +238,13 @@ class ParameterSet(Mapping[str, Entry]):
             out = out.with_value(name, value)
         return out._replace_entry(name, free=False)
 
+    def free_only(self, names: Iterable[str]) -> "ParameterSet":
+        """The free parameters not in ``names`` fixed at their values, in one change."""
+        keep = set(names)
+        return ParameterSet(tuple(Entry(e.declaration, e.value, False, e.tie, e.sigma)
+                                  if e.free and e.tie is None and e.name not in keep else e
+                                  for e in self.entries))
+
     def freed(self, name: str) -> "ParameterSet":
         """Free a parameter; a tied one is released from its tie."""
         return self.untied(name)._replace_entry(name, free=True)

@@ -36,12 +36,15 @@ class Prediction:
     names : tuple of str
     states : ndarray, shape (N, nz), optional
         Augmented state history: ``v, w, q, r``, instrument states, 1.
+    sensitivities : ndarray, shape (N, nz, P), optional
+        ``d states / d theta`` (linear models, with the Jacobian).
     """
 
     y: np.ndarray
     jac: np.ndarray | None
     names: tuple[str, ...]
     states: np.ndarray | None = None
+    sensitivities: np.ndarray | None = None
 
 
 
@@ -72,8 +75,8 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
         from .nonlinear import predict_nonlinear
         return predict_nonlinear(model, pset, data, theta, jacobian, guess)
     if lti.applies(model, data):
-        y, jac, z = lti.predict_constant(model, pset, data, theta, jacobian)
-        return Prediction(y, jac, pset.free_names, z)
+        y, jac, z, S = lti.predict_constant(model, pset, data, theta, jacobian)
+        return Prediction(y, jac, pset.free_names, z, S)
     return _predict_linear(model, pset, data, theta, jacobian)[0]
 
 
@@ -183,6 +186,11 @@ KNOT_CHANGE = 2e-3
 """Relative change of the system matrix between the knots of the sensitivity forcing."""
 
 
+FEW_SAMPLES = 32
+"""Up to this many samples the tangents are evaluated at every sample (one evaluation of
+the maps, cheaper than a second one at the knots)."""
+
+
 def knot_intervals(F: np.ndarray) -> np.ndarray:
     """The intervals where a row of ``F`` has changed by ``KNOT_CHANGE`` since the
     last such interval (each row on its own scale), the first and the last included."""
@@ -230,7 +238,7 @@ def _maps(model, data, vals, Q, x_ref, h):
         sample = split_maps(maps, Q)
         return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
 
-    if x_ref is not None or Q == 0:
+    if x_ref is not None or Q == 0 or N <= FEW_SAMPLES:
         eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
         return every_sample(affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps))
     value = split_maps(affine_maps(model, value_direction(vals), ctx), 0)
@@ -298,8 +306,13 @@ def sensitivity_forcing(system, F, h, z, other, s, knots=None) -> np.ndarray:
     return out.reshape(K, Q, nz).transpose(0, 2, 1)
 
 
-def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
+def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None):
     """The exact propagation; with ``x_ref`` (N, 4) the model is linearised about it.
+
+    ``start`` ``(z0, S0)``: the augmented state (nz,) at the first sample and its
+    sensitivity (nz, P) (``None`` without the Jacobian), instead of the
+    instruments' steady state at the initial state ``theta`` names (a
+    continuation of an earlier propagation, :mod:`estimator.slide`).
 
     Returns the prediction and the augmented state history ``z`` (N, nz).
     """
@@ -315,19 +328,22 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
     mid, sample, maps0, knots = _maps(model, data, vals, Q, x_ref, h)
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
-    # first sample: instruments in steady state; Z0 is affine in the state
-    Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *maps0)
+    if start is None:   # first sample: instruments in steady state; Z0 is affine in the state
+        Z0, G = initial_state(model, layout, vals, x0_of(vals, 1 + Q), *maps0)
+        z0 = Z0[0].real
+    else:
+        z0 = np.asarray(start[0], dtype=float)
 
     M = system.M
     F = M * h[:, None, None]
     rho = spectral_bound(model, layout, vals, M)
     s = propagate.substeps(rho * h)
     Phi = propagate.expm_batch(F, s)
-    z = propagate.recur(Phi, Z0[0].real)
+    z = propagate.recur(Phi, z0)
 
     S = None
     if jacobian:
-        S0 = initial_sensitivity(Z0, G, names, other)
+        S0 = initial_sensitivity(Z0, G, names, other) if start is None else start[1]
         gq = sensitivity_forcing(system, F, h, z, other, s, knots)
         g = np.zeros(gq.shape[:2] + (P,))
         g[:, :, other] = gq
@@ -340,7 +356,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
         if jacobian:
             jac = system.C @ S
             jac[:, :, other] += system.dC_times(z)
-        return Prediction(y, jac, names, z), z
+        return Prediction(y, jac, names, z, S), z
     zc, Sc = delayed_states(model, system, vals, M, rho, z, S, other, Q, data.t)
     y = np.empty((N, 4))
     jac = np.zeros((N, 4, P)) if jacobian else None
@@ -361,4 +377,4 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None):
                                      + frac * system.dC_times(zc[c], j + 1)[:, c, :])
             if tau_col is not None:
                 jac[:, c, tau_col] += np.einsum("kj,kj->k", dC_dtau, zc[c])
-    return Prediction(y, jac, names, z), z
+    return Prediction(y, jac, names, z, S), z

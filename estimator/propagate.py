@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import expm as _expm
-from scipy.linalg import matrix_balance
+from scipy.linalg.lapack import dgebal, zgebal
 
 _TOL = 1e-17     # state: to rounding
 _DTOL = 1e-14    # sensitivities: far below anything a fit or a covariance can notice
@@ -47,7 +47,9 @@ def expm_batch(F: np.ndarray, s: np.ndarray) -> np.ndarray:
     K, n, _ = F.shape
     if K == 1:
         return _expm(F[0])[None]                    # one matrix: Pade with scaling and squaring
-    if np.all(s == s[0]) and np.max(np.abs(F - F[0])) <= 1e-12 * np.max(np.abs(F[0])):
+    tol = 1e-12 * np.max(np.abs(F[0]))
+    if (np.all(s == s[0]) and np.max(np.abs(F[-1] - F[0])) <= tol   # the last first: cheap to refuse
+            and np.max(np.abs(F - F[0])) <= tol):
         return np.broadcast_to(_expm(F[0]), F.shape).copy()   # constant conditions
     bal, unbal = balancing(F[0])
     f = F * (np.ldexp(1.0, -s)[:, None, None] * bal)             # D^-1 F D / 2**s
@@ -73,7 +75,10 @@ def balancing(F0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     d = np.ones(F0.shape[-1])
     if np.all(np.isfinite(F0)):
-        d = matrix_balance(F0, permute=False, separate=True)[1][0]
+        gebal = dgebal if np.isrealobj(F0) else zgebal      # LAPACK directly: matrix_balance's
+        *_, scale, info = gebal(F0, scale=1, permute=0)    # checks cost ten times the work
+        if info == 0:
+            d = scale
     return d[None, :] / d[:, None], d[:, None] / d[None, :]
 
 

@@ -60,6 +60,9 @@ class Linearisation:
     held : tuple
         What the outputs read of the parameter set besides ``theta``:
         :meth:`held_part`.
+    solution : tuple, optional
+        ``(x, Prediction)``: the fit's solution and the outputs and
+        augmented states there (what the next window's slide starts from).
     """
 
     theta: np.ndarray
@@ -67,6 +70,7 @@ class Linearisation:
     grid: tuple
     vehicle: object
     held: tuple
+    solution: tuple | None = None
 
     @staticmethod
     def held_part(params: ParameterSet) -> tuple:

@@ -265,10 +265,7 @@ def fitted_state(model: Model, data: FlightData, params: ParameterSet, free, wei
     states = [k for k in params.free_names if k in STATE_NAMES and k in free]
     if not model.linear or not states:
         return params
-    only = params
-    for k in params.free_names:
-        if k not in states:
-            only = only.fixed(k)
+    only = params.free_only(states)
     try:
         with np.errstate(over="ignore", invalid="ignore"):
             pred = predict(model, only, data, only.vector(), jacobian=True)

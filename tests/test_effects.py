@@ -142,13 +142,17 @@ def test_constant_conditions_take_one_transition_matrix_and_agree_with_the_gener
     assert not lti.applies(Model(("gyro_delay",)), const)            # delays take the general path
     ps = at_truth(model, true).freed("Cyb")
     for jacobian in (True, False):
-        y, jac, z = lti.predict_constant(model, ps, const, ps.vector(), jacobian)
+        y, jac, z, S = lti.predict_constant(model, ps, const, ps.vector(), jacobian)
         ref = _predict_linear(model, ps, const, ps.vector(), jacobian)[0]
         assert np.abs(y - ref.y).max() <= 1e-12 * np.abs(ref.y).max()
         assert np.abs(z - ref.states).max() <= 1e-12 * np.abs(ref.states).max()
         if jacobian:
             scale = np.abs(ref.jac).max(axis=(0, 1)) + 1e-300
             assert (np.abs(jac - ref.jac).max(axis=(0, 1)) / scale).max() <= 1e-9
+            scale = np.abs(ref.sensitivities).max(axis=(0, 1)) + 1e-300
+            assert (np.abs(S - ref.sensitivities).max(axis=(0, 1)) / scale).max() <= 1e-9
+        else:
+            assert S is None
     assert_jacobian_matches_differences(model, ps, const, 5e-5)
     # repeated squaring against the plain recurrence
     B = np.linalg.qr(np.random.default_rng(1).normal(size=(5, 5)))[0] * 0.99

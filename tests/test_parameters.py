@@ -50,6 +50,19 @@ def test_changes_return_new_sets():
     assert ps2["Cmq"].value == -30.0 and not ps2["Cmq"].free
 
 
+def test_free_only_fixes_the_other_free_parameters_as_fixing_them_one_by_one_does():
+    ps = Model(("trim",)).default_parameters().freed("Cnb").with_value("Cma", -5.0)
+    keep = ("q0", "r0", "Cnb")
+    one_by_one = ps
+    for k in ps.free_names:
+        if k not in keep:
+            one_by_one = one_by_one.fixed(k)
+    only = ps.free_only(keep)
+    assert only.free_names == one_by_one.free_names == ("q0", "r0", "Cnb")
+    assert only.values() == one_by_one.values() == ps.values()
+    assert only["Cyb"].tie is not None and ps.free_names != only.free_names     # ties stay, ps unchanged
+
+
 def test_setup_applies_instruments_guesses_free_and_fix_in_order():
     s = setup("trim,gyro_dynamics", fix=["gyro_zeta", "Cy0=0.01"], free=["Cnb"],
               guess=["Cma=-3"], instruments={"gyro_wn": 180.0, "gyro_zeta": 0.65, "accel_wn": 1.0})

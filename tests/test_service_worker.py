@@ -85,6 +85,24 @@ def test_windows_lie_on_the_grid_and_results_have_the_fit_json_shape(flight):
     assert set(d["channels"]) == {"q", "r", "ay", "az"} and d["channels"]["q"]["fit_percent"] > 90
 
 
+def test_overlapping_windows_slide_on_without_a_jacobian_of_their_own_to_the_windows_own_solution(
+        flight, monkeypatch):
+    import estimator.fit as fit_module
+    _, frames, _ = flight
+    w = fitted_worker(frames, max_backlog=1000, window=0.25, step=0.025)     # 90 % overlap
+    recent = w.recent()
+    results = w.results()
+    assert len(results) == 51 and [r.start for r in results] == ["cold"] + ["warm"] * 50
+    own = [r.summary["iterations"] for r in results[1:]]
+    assert sum(n == 0 for n in own) >= 40, own                # each window's own: one at least
+    monkeypatch.setattr(fit_module, "slid", lambda *a, **k: None)
+    for prev, r in zip(recent[-3:-1], recent[-2:]):          # the window's own Jacobian: the same
+        alone = fit_module.refit(prev.fit, r.data, tol=worker_module.SLIDING_TOL)
+        assert alone.iterations >= 1
+        for n in r.fit.free_names:
+            assert abs(r.fit.value(n) - alone.value(n)) <= 0.03 * alone.sigma(n), n
+
+
 def test_behind_real_time_it_skips_windows_counts_them_and_memory_stays_bounded(flight):
     _, frames, _ = flight
     w = make_worker(max_backlog=1)

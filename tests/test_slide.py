@@ -1,0 +1,102 @@
+"""Sliding windows: the next window's outputs and Jacobian from the previous window's."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import estimator.fit as fit_module
+from estimator.fit import fit, parameters_for, refit
+from estimator.model import Model
+from estimator.predict import predict
+from estimator.slide import slid
+from estimator.vehicle import FlightData
+from helpers import decaying_flight, simulated
+
+NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
+STEP = 20           # samples between windows
+N = 150             # samples per window
+
+
+def window(data, k):
+    s = slice(k * STEP, k * STEP + N)
+    return FlightData(data.t[s], data.y[s], data.V[s], data.qbar[s], data.p[s], data.vehicle)
+
+
+@pytest.fixture(scope="module")
+def flight():
+    # conditions falling 17 % and spin 25 % over the second: the instruments' steady state drifts
+    effects = ("trim", "gyro_dynamics", "accel_dynamics")
+    values = {"Cm0": 0.002, "Cn0": -0.0015, "gyro_wn": 150.0, "gyro_zeta": 0.6,
+              "accel_wn": 250.0, "accel_zeta": 0.5}
+    data, _, true = simulated(effects, values, duration=0.4, noise=NOISE, seed=5,
+                              flight=decaying_flight(1.0))
+    return data, true
+
+
+@pytest.mark.parametrize("effects", [("trim", "gyro_dynamics", "accel_dynamics"), ("trim", "gyro_dynamics")])
+def test_a_slid_window_has_the_outputs_of_its_own_start_and_a_jacobian_that_serves(flight, effects):
+    data, true = flight
+    model = Model(effects)
+    params = parameters_for(model).with_values({k: v for k, v in true.items() if k in model.default_parameters()})
+    first = fit(model, window(data, 0), params)
+    nxt = window(data, 1)
+    lin = slid(first.linearisation, model, parameters_for(model, first.parameters), nxt)
+    assert lin is not None
+    own = predict(model, parameters_for(model, first.parameters), nxt, lin.theta)
+    scale = np.abs(own.y).max(axis=0)
+    assert np.abs(lin.prediction.y - own.y).max(axis=0) / scale == pytest.approx(0, abs=1e-10)
+    np.testing.assert_allclose(lin.prediction.states, own.states, rtol=0, atol=1e-9 * np.abs(own.states).max())
+    # the previous trajectory's instruments differ from the new window's steady start: the
+    # transient is what makes the outputs exact (without it they would be off by more)
+    x_sol, sol = first.linearisation.solution
+    drift = np.abs(sol.y[STEP:] - own.y[:N - STEP]).max(axis=0) / scale
+    assert drift.max() > 1e-6
+    # the Jacobian: approximate (evaluated at another point, transient left out), but within
+    # the bend the fits accept of a chord
+    jscale = np.abs(own.jac).max(axis=(0, 1))
+    err = (np.abs(lin.prediction.jac - own.jac).max(axis=(0, 1)) / jscale).max()
+    assert err < 1e-2, err
+
+
+def test_sliding_windows_refit_without_a_jacobian_of_their_own_and_agree_with_fits_that_take_one(flight,
+                                                                                                monkeypatch):
+    data, true = flight
+    model = Model(("trim", "gyro_dynamics", "accel_dynamics"))
+    params = parameters_for(model).with_values({k: v for k, v in true.items() if k in model.default_parameters()})
+    params = params.fixed("gyro_wn").fixed("gyro_zeta").fixed("accel_wn").fixed("accel_zeta")
+    chain = [fit(model, window(data, 0), params)]
+    for k in range(1, 6):
+        chain.append(refit(chain[-1], window(data, k)))
+    assert all(r.converged for r in chain)
+    slid_fits = chain[1:]
+    assert sum(r.iterations for r in slid_fits) <= 2, [r.iterations for r in slid_fits]
+    monkeypatch.setattr(fit_module, "slid", lambda *a, **k: None)       # the window's own Jacobian
+    for k, r in enumerate(slid_fits, start=1):
+        own = refit(chain[k - 1], window(data, k))
+        assert own.iterations >= 1
+        for n in r.free_names:
+            assert abs(r.value(n) - own.value(n)) <= 0.03 * own.sigma(n), n
+            assert r.sigma(n) == pytest.approx(own.sigma(n), rel=0.02), n
+        np.testing.assert_allclose(r.prediction, predict(model, r.parameters, window(data, k)).y, rtol=0,
+                                   atol=1e-10)
+
+
+def test_windows_do_not_slide_where_the_shift_would_not_hold(flight):
+    data, true = flight
+    model = Model(("trim", "gyro_dynamics"))
+    first = fit(model, window(data, 0), parameters_for(model))
+    lin = first.linearisation
+    params = parameters_for(model, first.parameters)
+    assert slid(lin, model, params, window(data, 1)) is not None
+    assert slid(lin, model, params, window(data, 0)) is None                        # no new samples
+    far = FlightData(data.t[N + 10:N + 60], data.y[N + 10:N + 60], data.V[N + 10:N + 60],
+                     data.qbar[N + 10:N + 60], data.p[N + 10:N + 60], data.vehicle)
+    assert slid(lin, model, params, far) is None                                  # nothing shared
+    nxt = window(data, 1)
+    other = FlightData(nxt.t, nxt.y, nxt.V * 1.001, nxt.qbar, nxt.p, nxt.vehicle)
+    assert slid(lin, model, params, other) is None                                # other conditions
+    assert slid(lin, model, params.fixed("q0"), nxt) is None                      # a state held
+    assert slid(replace(lin, solution=None), model, params, nxt) is None
+    delayed = Model(("trim", "gyro_dynamics", "gyro_delay"))
+    assert slid(lin, delayed, parameters_for(delayed, first.parameters), nxt) is None
