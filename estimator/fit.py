@@ -214,7 +214,7 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
         else:                                 # the next sliding window: start where it slid to
             known = slid(lin, model, params, data)
             if known is not None:
-                params = params.with_values(dict(zip(params.free_names, known.theta)))
+                params = params.with_values(params.clipped(dict(zip(params.free_names, known.theta))))
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
                  kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma,
                  newton_first=True, known=known)

@@ -47,6 +47,8 @@ class Linearisation:
     flight conditions and the vehicle, never on the measurements: a refit of
     other measurements on the same grid (another noise realisation of a
     simulated flight) can start from them without evaluating the Jacobian.
+    One slid on from the previous sliding window (:func:`estimator.slide.slid`)
+    has the outputs at ``theta`` and a Jacobian from nearby points.
 
     Attributes
     ----------
