@@ -143,16 +143,19 @@ def _transient(model: Model, params: ParameterSet, theta, data: FlightData, z_m,
 def _decay(wn: float, zeta: float, tau: np.ndarray) -> np.ndarray:
     """``expm(A tau)`` for ``A = [[0, wn], [-wn, -2 zeta wn]]``, shape ``(n, 2, 2)``.
 
-    ``expm(A t) = e^(mu t) (cosh(s t) I + sinh(s t)/s (A - mu I))`` with ``mu = -zeta wn``
-    and ``s = wn sqrt(zeta^2 - 1)`` (imaginary when underdamped).
+    ``expm(A t) = c(t) I + d(t) (A - mu I)`` with ``mu = -zeta wn``, ``s = wn sqrt(zeta^2 - 1)``
+    (imaginary when underdamped), ``c = (e^((mu+s)t) + e^((mu-s)t))/2`` and
+    ``d = (e^((mu+s)t) - e^((mu-s)t))/(2s)`` (its series where ``s t`` is small); written
+    with the two exponentials, which never overflow (``mu + s <= 0``), not with ``cosh``.
     """
     mu = -zeta * wn
     s = wn * np.sqrt(complex(zeta * zeta - 1.0))
     st = s * tau
-    small = np.abs(st) < 1e-4
-    sinc = np.where(small, tau * (1.0 + st * st / 6.0), np.sinh(st) / np.where(small, 1.0, s))
-    ch = np.cosh(st)
-    e = np.exp(mu * tau)
+    up, down = np.exp((mu + s) * tau), np.exp((mu - s) * tau)
+    small = np.abs(st) < 1e-3
+    d = np.where(small, np.exp(mu * tau) * tau * (1.0 + st * st / 6.0 + st ** 4 / 120.0),
+                 (up - down) / (2.0 * np.where(small, 1.0, s)))
+    c = 0.5 * (up + down)
     A = np.array([[0.0, wn], [-wn, -2.0 * zeta * wn]]) - mu * np.eye(2)
-    out = e[:, None, None] * (ch[:, None, None] * np.eye(2) + sinc[:, None, None] * A)
+    out = c[:, None, None] * np.eye(2) + d[:, None, None] * A
     return out.real

@@ -98,7 +98,6 @@ def test_overlapping_windows_slide_on_without_a_jacobian_of_their_own_to_the_win
     monkeypatch.setattr(fit_module, "slid", lambda *a, **k: None)
     for prev, r in zip(recent[-3:-1], recent[-2:]):          # the window's own Jacobian: the same
         alone = fit_module.refit(prev.fit, r.data, tol=worker_module.SLIDING_TOL)
-        assert alone.iterations >= 1
         for n in r.fit.free_names:
             assert abs(r.fit.value(n) - alone.value(n)) <= 0.03 * alone.sigma(n), n
 

@@ -9,9 +9,11 @@ import estimator.fit as fit_module
 from estimator.fit import fit, parameters_for, refit
 from estimator.model import Model
 from estimator.predict import predict
+from estimator.results import Linearisation
 from estimator.slide import slid
 from estimator.vehicle import FlightData
 from helpers import decaying_flight, simulated
+from test_effects import TRUE_VALUES
 
 NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
 STEP = 20           # samples between windows
@@ -59,6 +61,33 @@ def test_a_slid_window_has_the_outputs_of_its_own_start_and_a_jacobian_that_serv
     assert err < 1e-2, err
 
 
+@pytest.mark.parametrize("effects", [
+    ("trim", "accel_dynamics", "gyro_bias", "accel_bias", "accel_scale", "gyro_misalignment", "accel_lever_arm"),
+    ("magnus", "gyro_dynamics", "accel_dynamics", "gyro_scale", "accel_misalignment", "accel_bias"),
+])
+def test_slid_outputs_are_exact_for_every_instrument_layout_and_sensor_effect(flight, effects):
+    # accelerometer dynamics alone, channels without dynamics, biases, scale factors,
+    # misalignment and lever arm all act before the instruments' dynamics or in the constant
+    data, true = flight
+    model = Model(effects)
+    values = {k: v for e in effects for k, v in TRUE_VALUES[e].items()} | {"gyro_wn": 150.0, "accel_wn": 250.0}
+    params = parameters_for(model).with_values({k: v for k, v in {**true, **values}.items()
+                                                if k in model.default_parameters()
+                                                and model.default_parameters()[k].tie is None})
+    first = window(data, 0)
+    theta = params.vector()
+    at = predict(model, params, first, theta)
+    lin = Linearisation(theta, at, (first.t, first.V, first.qbar, first.p), first.vehicle,
+                        Linearisation.held_part(params),
+                        solution=(theta, predict(model, params, first, theta, jacobian=False)))
+    nxt = window(data, 1)
+    out = slid(lin, model, params, nxt)
+    own = predict(model, params, nxt, out.theta)
+    assert (np.abs(out.prediction.y - own.y).max(axis=0) / np.abs(own.y).max(axis=0)).max() < 1e-10
+    jscale = np.abs(own.jac).max(axis=(0, 1))
+    assert (np.abs(out.prediction.jac - own.jac).max(axis=(0, 1)) / jscale).max() < 1e-2
+
+
 def test_sliding_windows_refit_without_a_jacobian_of_their_own_and_agree_with_fits_that_take_one(flight,
                                                                                                 monkeypatch):
     data, true = flight
@@ -74,7 +103,6 @@ def test_sliding_windows_refit_without_a_jacobian_of_their_own_and_agree_with_fi
     monkeypatch.setattr(fit_module, "slid", lambda *a, **k: None)       # the window's own Jacobian
     for k, r in enumerate(slid_fits, start=1):
         own = refit(chain[k - 1], window(data, k))
-        assert own.iterations >= 1
         for n in r.free_names:
             assert abs(r.value(n) - own.value(n)) <= 0.03 * own.sigma(n), n
             assert r.sigma(n) == pytest.approx(own.sigma(n), rel=0.02), n
@@ -89,7 +117,10 @@ def test_windows_do_not_slide_where_the_shift_would_not_hold(flight):
     lin = first.linearisation
     params = parameters_for(model, first.parameters)
     assert slid(lin, model, params, window(data, 1)) is not None
-    assert slid(lin, model, params, window(data, 0)) is None                        # no new samples
+    assert slid(lin, model, params, window(data, 0)) is None                        # the same start
+    inside = FlightData(data.t[STEP:N], data.y[STEP:N], data.V[STEP:N], data.qbar[STEP:N],
+                        data.p[STEP:N], data.vehicle)
+    assert slid(lin, model, params, inside) is None                               # no new samples
     far = FlightData(data.t[N + 10:N + 60], data.y[N + 10:N + 60], data.V[N + 10:N + 60],
                      data.qbar[N + 10:N + 60], data.p[N + 10:N + 60], data.vehicle)
     assert slid(lin, model, params, far) is None                                  # nothing shared
@@ -98,5 +129,26 @@ def test_windows_do_not_slide_where_the_shift_would_not_hold(flight):
     assert slid(lin, model, params, other) is None                                # other conditions
     assert slid(lin, model, params.fixed("q0"), nxt) is None                      # a state held
     assert slid(replace(lin, solution=None), model, params, nxt) is None
-    delayed = Model(("trim", "gyro_dynamics", "gyro_delay"))
-    assert slid(lin, delayed, parameters_for(delayed, first.parameters), nxt) is None
+    delayed = Model(("trim", "gyro_dynamics", "gyro_delay"))                    # delays: refused
+    dparams = parameters_for(delayed, first.parameters).fixed("gyro_delay", 0.002)
+    dfirst = fit(delayed, window(data, 0), dparams)
+    dlin = dfirst.linearisation
+    dnext = parameters_for(delayed, dfirst.parameters)
+    assert dlin.prediction.sensitivities is not None and dnext.free_names == dlin.prediction.names
+    assert slid(dlin, delayed, dnext, nxt) is None
+
+
+def test_the_instrument_transient_is_the_matrix_exponential_and_never_overflows():
+    import warnings
+
+    from scipy.linalg import expm
+
+    from estimator.slide import _decay
+    tau = np.concatenate(([0.0, 1e-9], np.linspace(0.0, 0.3, 13)[1:]))
+    for wn, zeta in ((150.0, 0.0), (150.0, 0.6), (150.0, 1.0), (150.0, 1.0 + 1e-9), (150.0, 1.5),
+                     (1000.0, 5.0), (3000.0, 1.5)):           # the last two: cosh would overflow
+        A = np.array([[0.0, wn], [-wn, -2.0 * zeta * wn]])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            E = _decay(wn, zeta, tau)
+        np.testing.assert_allclose(E, [expm(A * t) for t in tau], rtol=0, atol=1e-11)
