@@ -46,8 +46,7 @@ def parameters_for(model: Model, previous: ParameterSet | None = None) -> Parame
     for e in previous.entries:
         if e.name in index and e.tie is None:
             mine = entries[index[e.name]]
-            lo, hi = mine.declaration.bounds
-            entries[index[e.name]] = Entry(mine.declaration, min(max(e.value, lo), hi), e.free)
+            entries[index[e.name]] = Entry(mine.declaration, mine.declaration.clipped(e.value), e.free)
     return ParameterSet(tuple(entries)).resolved()
 
 

@@ -50,6 +50,11 @@ class Parameter:
             raise ParameterError(
                 f"parameter {self.name}: default {self.default} outside bounds {self.bounds}")
 
+    def clipped(self, value: float) -> float:
+        """``value`` moved into the bounds."""
+        lo, hi = self.bounds
+        return min(max(float(value), lo), hi)
+
 
 @dataclass(frozen=True)
 class Tie:
@@ -225,11 +230,7 @@ class ParameterSet(Mapping[str, Entry]):
 
     def clipped(self, values: Mapping[str, float]) -> dict[str, float]:
         """``values`` moved into their parameters' bounds (for :meth:`with_values`)."""
-        out = {}
-        for k, v in values.items():
-            lo, hi = self[k].declaration.bounds
-            out[k] = min(max(float(v), lo), hi)
-        return out
+        return {k: self[k].declaration.clipped(v) for k, v in values.items()}
 
     def fixed(self, name: str, value: float | None = None) -> "ParameterSet":
         """Fix a parameter at ``value`` (or its current value); a tie is released."""
@@ -267,8 +268,7 @@ class ParameterSet(Mapping[str, Entry]):
         out = self
         for e in other.entries:
             if e.name in self._index and self[e.name].tie is None:
-                lo, hi = self[e.name].declaration.bounds
-                out = out._replace_entry(e.name, value=min(max(e.value, lo), hi))
+                out = out._replace_entry(e.name, value=self[e.name].declaration.clipped(e.value))
         return out.resolved()
 
     def restricted(self, names: Iterable[str]) -> "ParameterSet":

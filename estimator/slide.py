@@ -96,10 +96,11 @@ def slid(lin: Linearisation | None, model: Model, params: ParameterSet, data: Fl
         return None
     theta = np.array(x_sol, dtype=float)
     theta[states] = sol.states[m, :4]
-    z = sol.states[m:] + _transient(model, params, theta, data, sol.states[m], shared)
+    dz = _transient(model, params, theta, data, sol.states[m], shared)
+    z = sol.states[m:] + dz
+    y = sol.y[m:] + dz @ _reads(model)
     jac = pred.jac[m:] @ Dinv
     S = pred.sensitivities[m:] @ Dinv
-    y = sol.y[m:] + (z - sol.states[m:]) @ _reads(model)
     tail = FlightData(data.t[shared - 1:], data.y[shared - 1:], data.V[shared - 1:],
                       data.qbar[shared - 1:], data.p[shared - 1:], data.vehicle)
     on, _ = _predict_linear(model, params, tail, theta, True, start=(z[-1], S[-1]))

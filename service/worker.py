@@ -468,8 +468,7 @@ class WindowWorker:
         out = parameters_for(model, self._initial)
         for name, value in self._instruments.items():
             if name in out and name not in self._initial and out[name].tie is None:
-                lo, hi = out[name].declaration.bounds
-                out = out.with_value(name, min(max(value, lo), hi))
+                out = out.with_value(name, out[name].declaration.clipped(value))
         return out
 
     def _change_model(self, change: Callable[[Model], Model], what: str) -> Model:
