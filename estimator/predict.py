@@ -339,7 +339,8 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None):
     rho = spectral_bound(model, layout, vals, M)
     s = propagate.substeps(rho * h)
     Phi = propagate.expm_batch(F, s)
-    z = propagate.recur(Phi, z0)
+    chunks = propagate.chunks_for(Phi)
+    z = propagate.recur(Phi, z0, chunks)
 
     S = None
     if jacobian:
@@ -347,7 +348,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None):
         gq = sensitivity_forcing(system, F, h, z, other, s, knots)
         g = np.zeros(gq.shape[:2] + (P,))
         g[:, :, other] = gq
-        S = propagate.recur_affine(Phi, g, S0)
+        S = propagate.recur_affine(Phi, g, S0, chunks)
 
     N = data.n
     if not model.delayed:                    # every channel reads Z[k]

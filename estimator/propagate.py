@@ -14,10 +14,12 @@ over all samples and parameters.  Intervals whose spectral radius times
 length exceeds one are split into ``2**s`` equal sub-steps.
 
 All functions here are batched over a leading sample axis and contain no
-per-sample Python work except the two unavoidable recurrences.
+per-sample Python work; the two recurrences go chunk by chunk.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm as _expm
@@ -96,20 +98,24 @@ def taylor_batch(f: np.ndarray, m: int) -> np.ndarray:
     """
     n = f.shape[-1]
     p = max(1, int(np.ceil(np.sqrt(m))))
-    powers = [np.broadcast_to(np.eye(n), f.shape), f]
-    for _ in range(2, p + 1):
-        powers.append(powers[-1] @ f)
-    low = np.stack(powers[:p])                         # (p, K, n, n)
+    low = np.empty((p,) + f.shape, dtype=f.dtype)     # f^0 .. f^(p-1), then f^p apart
+    low[0] = np.eye(n)
+    if p > 1:
+        low[1] = f
+    for i in range(2, p):
+        np.matmul(low[i - 1], f, out=low[i])
+    top = low[p - 1] @ f if p > 1 else f
+    flat = low.reshape(p, -1)
     c = 1.0 / np.cumprod(np.concatenate(([1.0], np.arange(1.0, m + 1))))   # 1/k!, k = 0..m
 
     def block(j):
         coef = c[j * p:(j + 1) * p]
-        return np.tensordot(coef, low[:coef.size], axes=1)
+        return (coef @ flat[:coef.size]).reshape(f.shape)
 
-    r = m // p
-    out = block(r)
-    for j in range(r - 1, -1, -1):
-        out = powers[p] @ out + block(j)
+    out = block(m // p)
+    for j in range(m // p - 1, -1, -1):
+        out = top @ out
+        out += block(j)
     return out
 
 
@@ -283,22 +289,96 @@ def frechet_batch(F: np.ndarray, E: np.ndarray, s: np.ndarray | None = None):
     return expf * unbal, total * unbal
 
 
-def recur(Phi: np.ndarray, z0: np.ndarray) -> np.ndarray:
-    """``z[k+1] = Phi[k] @ z[k]``: the state recurrence over all samples."""
+LOOP_STEPS = 48
+"""Up to this many steps the recurrences loop over the samples; beyond it they go by chunks."""
+
+
+@dataclass(frozen=True)
+class Chunks:
+    """The transition matrices in chunks of ``c`` steps and their running products.
+
+    ``P[i, j] = Phi[i c + j]`` (identity past the end) and
+    ``T[i, j] = P[i, j] @ ... @ P[i, 0]``: the transition from the chunk's
+    start over ``j + 1`` steps.  With them a recurrence is a loop over the
+    ``K / c`` chunk starts and batched products, about ``2 sqrt(K)`` numpy
+    calls instead of ``K``.
+    """
+
+    P: np.ndarray
+    T: np.ndarray
+
+    @classmethod
+    def of(cls, Phi: np.ndarray) -> "Chunks":
+        K, n, _ = Phi.shape
+        c = max(2, int(np.sqrt(K)))
+        nc = -(-K // c)
+        P = Phi if nc * c == K else np.concatenate((Phi, np.broadcast_to(np.eye(n), (nc * c - K, n, n))))
+        P = P.reshape(nc, c, n, n)
+        T = np.empty_like(P)
+        T[:, 0] = P[:, 0]
+        for j in range(1, c):
+            np.matmul(P[:, j], T[:, j - 1], out=T[:, j])
+        return cls(P, T)
+
+
+def chunks_for(Phi: np.ndarray) -> Chunks | None:
+    """:class:`Chunks` of ``Phi``, or None where the plain loop is as fast."""
+    return Chunks.of(Phi) if Phi.shape[0] > LOOP_STEPS else None
+
+
+def recur(Phi: np.ndarray, z0: np.ndarray, chunks: Chunks | None = None) -> np.ndarray:
+    """``z[k+1] = Phi[k] @ z[k]``: the state recurrence over all samples.
+
+    Longer than ``LOOP_STEPS`` it goes chunk by chunk (``chunks``, from
+    :func:`chunks_for` of ``Phi`` when not given), the same to rounding.
+    """
     K = Phi.shape[0]
     z = np.empty((K + 1,) + z0.shape)
     z[0] = z0
-    for k in range(K):
-        np.matmul(Phi[k], z[k], out=z[k + 1])
+    chunks = chunks_for(Phi) if chunks is None else chunks
+    if chunks is None:
+        for k in range(K):
+            np.matmul(Phi[k], z[k], out=z[k + 1])
+        return z
+    T = chunks.T
+    nc, c, n, _ = T.shape
+    starts = np.empty((nc + 1, n))
+    starts[0] = z0
+    for i in range(nc):
+        np.matmul(T[i, -1], starts[i], out=starts[i + 1])
+    z[1:] = (T @ starts[:-1, None, :, None]).reshape(nc * c, n)[:K]
     return z
 
 
-def recur_affine(Phi: np.ndarray, g: np.ndarray, S0: np.ndarray) -> np.ndarray:
-    """``S[k+1] = Phi[k] @ S[k] + g[k]``: the sensitivity recurrence."""
+def recur_affine(Phi: np.ndarray, g: np.ndarray, S0: np.ndarray, chunks: Chunks | None = None) -> np.ndarray:
+    """``S[k+1] = Phi[k] @ S[k] + g[k]``: the sensitivity recurrence.
+
+    By chunks as :func:`recur`: ``S[i c + j + 1] = T[i, j] @ S[i c] + U[i, j]``,
+    where ``U[i, j] = P[i, j] @ U[i, j - 1] + g[i c + j]`` is the forcing
+    gathered since the chunk's start.
+    """
     K = Phi.shape[0]
     S = np.empty((K + 1,) + S0.shape)
     S[0] = S0
-    for k in range(K):
-        np.matmul(Phi[k], S[k], out=S[k + 1])
-        S[k + 1] += g[k]
+    chunks = chunks_for(Phi) if chunks is None else chunks
+    if chunks is None:
+        for k in range(K):
+            np.matmul(Phi[k], S[k], out=S[k + 1])
+            S[k + 1] += g[k]
+        return S
+    P, T = chunks.P, chunks.T
+    nc, c = T.shape[:2]
+    G = g if nc * c == K else np.concatenate((g, np.zeros((nc * c - K,) + g.shape[1:])))
+    G = G.reshape((nc, c) + g.shape[1:])
+    U = np.empty_like(G)
+    U[:, 0] = G[:, 0]
+    for j in range(1, c):
+        np.matmul(P[:, j], U[:, j - 1], out=U[:, j])
+        U[:, j] += G[:, j]
+    starts = np.empty((nc + 1,) + S0.shape)
+    starts[0] = S0
+    for i in range(nc):
+        np.matmul(T[i, -1], starts[i], out=starts[i + 1])
+        starts[i + 1] += U[i, -1]
+    S[1:] = (T @ starts[:-1, None] + U).reshape((nc * c,) + S0.shape)[:K]
     return S
