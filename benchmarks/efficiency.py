@@ -6,8 +6,9 @@ scenario's unit weights.  Per coefficient: the bias in units of the
 empirical scatter, the RMS error over the Cramer-Rao bound (computed at the
 truth with the true noise), and the mean reported sigma over the empirical
 scatter.  A second run adds coloured noise (first-order autoregressive,
-coefficient 0.8) and compares the white-noise sigmas and the Morelli-Klein
-corrected sigmas with the scatter.
+coefficient 0.8, and a second-order one with a resonance) and compares the
+white-noise sigmas and the corrected sigmas (``estimator.coloured``) with the
+scatter.
 
 Run: ``python benchmarks/efficiency.py [--seeds 200]``
 """
@@ -53,10 +54,24 @@ def ar1_noise(shape, sigma, phi, seed):
     return e
 
 
-def coloured(sc, seed, phi=0.8):
+def ar2_noise(shape, sigma, a, seed, burn=300):
+    """Stationary second-order autoregressive noise ``e_t = a1 e_(t-1) + a2 e_(t-2) + w_t`` of
+    standard deviation ``sigma`` (complex roots: a resonance, as structural vibration)."""
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal((shape[0] + burn,) + shape[1:])
+    e = np.zeros_like(w)
+    for k in range(2, len(w)):
+        e[k] = a[0] * e[k - 1] + a[1] * e[k - 2] + w[k]
+    a1, a2 = a
+    var = (1 - a2) / ((1 + a2) * ((1 - a2) ** 2 - a1 ** 2))      # of unit innovations
+    return e[burn:] * sigma / np.sqrt(var)
+
+
+def coloured(sc, seed, phi=0.8, ar2=None):
     _, clean = table1_data(seed, noisy=False)
     sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
-    e = ar1_noise(clean.y.shape, sig, phi, 10_000 + seed)
+    e = ar1_noise(clean.y.shape, sig, phi, 10_000 + seed) if ar2 is None else \
+        ar2_noise(clean.y.shape, sig, ar2, 40_000 + seed)
     return FlightData(clean.t, clean.y + e, clean.V, clean.qbar, clean.p, clean.vehicle)
 
 
@@ -99,11 +114,10 @@ def rocket_coloured(seeds: int, phi=0.8, duration=1.0):
 
 
 def run_coloured(seeds: int):
-    results = []
-    for seed in range(seeds):
-        sc, _ = table1_data(seed)
-        results.append(fit_case(sc, coloured(sc, seed), "instrument", weights=None))
-    print_coloured(f"coloured noise (AR(1), 0.8), ML weights, {seeds} seeds", COEFFICIENTS, results)
+    sc, _ = table1_data(0)
+    for label, kw in (("AR(1), 0.8", {}), ("AR(2), 1.2 and -0.6: a resonance", {"ar2": (1.2, -0.6)})):
+        results = [fit_case(sc, coloured(sc, seed, **kw), "instrument", weights=None) for seed in range(seeds)]
+        print_coloured(f"coloured noise ({label}), ML weights, {seeds} seeds", COEFFICIENTS, results)
 
 
 def print_coloured(title, names, results):

@@ -17,6 +17,7 @@ from typing import Mapping
 import numpy as np
 from scipy.optimize import least_squares
 
+from .coloured import coloured_information
 from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
 from .gauss_newton import GaussNewtonResult, gauss_newton
@@ -347,7 +348,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))
     cov = Ainv @ B @ Ainv
-    cov_coloured = Ainv @ coloured_information(Jw * inv[None, :, None], e) @ Ainv
+    cov_coloured = Ainv @ coloured_information(linear.jac, inv ** 2, e, None if unidentified else Ainv) @ Ainv
     sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
     fitted = params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
     near = np.isclose(x, lo) | np.isclose(x, hi)
@@ -368,49 +369,6 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
                                     (data.t, data.V, data.qbar, data.p), data.vehicle,
                                     Linearisation.held_part(params),
                                     solution=(np.array(x, dtype=float), pred)))
-
-
-def coloured_information(Jw2: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """The middle of the sandwich covariance with the residuals' autocorrelation.
-
-    Notes
-    -----
-    Morelli and Klein (1997), for output-error estimates with coloured
-    residuals: with ``j_c(i)`` the weighted sensitivity of channel ``c`` at
-    sample ``i`` (``W_c dy_c/dtheta``) and ``R_c(k)`` the residual
-    autocorrelation at lag ``k``::
-
-        B = sum_c sum_i sum_j j_c(i) R_c(i - j) j_c(j)^T
-
-    summed over the lags where the autocorrelation is significant (until it
-    first falls inside ``2/sqrt(N)`` of zero, at most ``N/10``).  For white
-    residuals ``B`` is the information matrix and the covariance is the
-    Cramer-Rao bound.
-
-    Parameters
-    ----------
-    Jw2 : ndarray (N, C, P)
-        Sensitivities times the channel weights ``1/sigma_c^2``.
-    e : ndarray (N, C)
-        Residuals.
-    """
-    N, C, P = Jw2.shape
-    B = np.zeros((P, P))
-    bound = 2.0 / np.sqrt(N)
-    for c in range(C):
-        ec = e[:, c] - e[:, c].mean()
-        r0 = ec @ ec / N
-        if r0 == 0:
-            continue
-        j = Jw2[:, c, :]
-        B += r0 * (j.T @ j)
-        for k in range(1, max(1, N // 10)):
-            rk = (ec[:-k] @ ec[k:]) / N
-            if abs(rk) < bound * r0:
-                break
-            cross = j[:-k].T @ j[k:]
-            B += rk * (cross + cross.T)
-    return B
 
 
 def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str]]:

@@ -99,8 +99,9 @@ class FitResult:
     covariance : ndarray (P, P)
         Of the free parameters, in ``free_names`` order (Cramer-Rao, white noise).
     covariance_coloured : ndarray (P, P)
-        The same corrected for the residuals' autocorrelation (Morelli and
-        Klein); equal to ``covariance`` when the residuals are white.
+        The sandwich covariance with each channel's residuals as autoregressive
+        noise, corrected for what the fit absorbs (:mod:`estimator.coloured`);
+        near ``covariance`` when the residuals are white.
     t, y, prediction : ndarray
         Sample times, measurements and model outputs, shapes (N,), (N, 4), (N, 4).
     channels : dict
@@ -179,7 +180,7 @@ class FitResult:
         return self.parameters[name].sigma
 
     def sigma_coloured(self, name: str) -> float | None:
-        """Standard deviation corrected for coloured residuals (Morelli and Klein)."""
+        """Standard deviation corrected for coloured residuals (:mod:`estimator.coloured`)."""
         if name not in self.free_names:
             return None
         i = self.free_names.index(name)

@@ -1,0 +1,227 @@
+"""Parameter covariance with coloured residuals: the sandwich with an autoregressive noise model.
+
+The Cramer-Rao covariance ``A^-1`` assumes white measurement noise.  With
+coloured noise of autocovariance ``R_c(k)`` on channel ``c`` the covariance of
+an output-error estimate is the sandwich ``A^-1 B A^-1`` (Morelli and Klein
+1997), with::
+
+    B = sum_c sum_i sum_j w_c j_c(i) R_c(i - j) w_c j_c(j)^T
+
+where ``j_c(i)`` is the sensitivity of channel ``c`` at sample ``i`` and
+``w_c`` its weight.  Morelli and Klein take ``R_c`` from the residuals'
+sample autocorrelation, summed until it stops being significant.  On a
+long record that matches the scatter (0.92-0.96 of it on 1000 samples), but
+on the 100-sample Table 1 window it reads 0.68-0.80.  There the sample
+autocorrelation's standard error (about ``2/sqrt(N)`` for AR(1) noise of
+coefficient 0.8) is as large as the level where the sum is cut, so it stops
+early at random; and the fit absorbs part of the slow noise, so the
+residuals are smaller and less correlated than the noise itself.
+
+Here each channel's noise is an autoregressive process, ``AR(p)``, of the
+order that BIC picks on the residuals (up to ``MAX_ORDER``).  Its
+autocovariances at lags ``0..p`` are those for which the residuals the fit
+would leave, ``(I - H) e`` with ``H`` the fit's weighted projection and the
+mean removed, have the autocovariances observed: a linear system in the
+channels' variances when every order is 0, a fixed point reached in a few
+iterations otherwise.  Beyond lag ``p`` the model's recursion extends them,
+so ``B`` takes every lag (Toeplitz products, dense or by FFT).  On the
+100-sample Table 1 window this gives 0.90-1.00 of the scatter for AR(1)
+noise, 0.89-1.00 for oscillatory AR(2) noise, and 0.93-1.02 for white noise
+(200 seeds each; 0.68-0.80, 1.02-1.16 and 0.92-1.01 by the sample
+autocorrelation).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import fft as sp_fft
+from scipy.linalg import toeplitz
+from scipy.signal import lfilter, lfiltic
+
+MAX_ORDER = 8
+"""Highest autoregressive order tried (and at most a tenth of the samples)."""
+
+ITERATIONS = 6
+"""At most this many corrections for what the fit absorbs."""
+
+SETTLED = 1e-3
+"""The corrections stop when the expected and observed autocovariances agree to this
+fraction of the variance."""
+
+DENSE_UP_TO = 512
+"""Samples up to which the noise's Toeplitz matrix is formed and multiplied (BLAS); beyond,
+the products go by FFT."""
+
+
+def autocovariances(e: np.ndarray, lags: int) -> np.ndarray:
+    """``(lags, C)``: biased sample autocovariances of each column of ``e`` (mean removed)."""
+    d = e - e.mean(axis=0)
+    n = d.shape[0]
+    return np.stack([np.einsum("nc,nc->c", d[:n - k], d[k:]) / n for k in range(lags)])
+
+
+def levinson(r, p: int):
+    """``AR(p)`` coefficients ``a`` (``e_t = sum a_i e_(t-i) + w_t``) and the innovation
+    variance of every order ``0..p`` from the autocovariances ``r[0..p]``, by
+    Levinson-Durbin; the lists stop at the first order whose reflection coefficient is
+    not inside the unit circle (no stationary process).  Plain floats: the orders are
+    small and numpy's calls would cost more than the arithmetic."""
+    r = r[:p + 1].tolist()
+    a, v = [], r[0]
+    coefs, variances = [a], [v]
+    if not v > 0:
+        return coefs, variances
+    for m in range(p):
+        acc = r[m + 1]
+        for i in range(m):
+            acc -= a[i] * r[m - i]
+        k = acc / v
+        if not -1.0 < k < 1.0:
+            break
+        a = [a[i] - k * a[m - 1 - i] for i in range(m)]
+        a.append(k)
+        v *= 1.0 - k * k
+        coefs.append(a)
+        variances.append(v)
+    return coefs, variances
+
+
+def ar_order(r: np.ndarray, n: int) -> int:
+    """Autoregressive order by the Bayesian information criterion, from the
+    autocovariances ``r`` of ``n`` samples (up to ``len(r) - 1``)."""
+    _, variances = levinson(r, len(r) - 1)
+    scores = [n * math.log(v) + p * math.log(n) for p, v in enumerate(variances) if v > 0]
+    return scores.index(min(scores)) if scores else 0
+
+
+def ar_autocovariance(r: np.ndarray, a: np.ndarray, n: int) -> np.ndarray:
+    """Lags ``0..n-1`` of the autocovariance whose first ``p + 1`` lags are ``r`` and
+    which follows the ``AR(p)`` recursion ``R(k) = sum a_i R(k - i)`` beyond them."""
+    p = a.size
+    out = np.zeros(n)
+    out[:min(p + 1, n)] = r[:min(p + 1, n)]
+    if p and n > p + 1:
+        den = np.concatenate(([1.0], -a))
+        zi = lfiltic([1.0], den, out[p:0:-1])
+        out[p + 1:] = lfilter([1.0], den, np.zeros(n - p - 1), zi=zi)[0]
+    return out
+
+
+def _toeplitz_times(R: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``toeplitz(R) @ X`` for a symmetric Toeplitz matrix with first column ``R``."""
+    if not np.any(R[1:]):
+        return R[0] * X
+    n = R.size
+    if n <= DENSE_UP_TO:
+        return toeplitz(R) @ X
+    size = sp_fft.next_fast_len(2 * n - 1, real=True)     # circulant embedding, a fast length
+    kernel = np.zeros(size)
+    kernel[:n] = R
+    kernel[size - n + 1:] = R[:0:-1]
+    out = sp_fft.irfft(sp_fft.rfft(kernel)[:, None] * sp_fft.rfft(X, size, axis=0), size, axis=0)
+    return out[:n]
+
+
+def white_variances(K, m, w, seen, Aplus, n):
+    """The channels' white-noise variances whose residuals have the variances ``seen``.
+
+    With ``Sigma_c = s_c^2 I`` the residuals' expected variance (the fit's projection and
+    the mean removed, as in :func:`coloured_information`) is linear in ``s^2``::
+
+        n E_c = n s_c^2 - 2 w_c s_c^2 tr(A^+ K_c) + sum_d w_d^2 s_d^2 tr(A^+ K_d A^+ K_c) - u_c / n
+        u_c   = n s_c^2 - 2 w_c s_c^2 m_c^T A^+ m_c + sum_d w_d^2 s_d^2 m_c^T A^+ K_d A^+ m_c
+
+    with ``K_c = J_c^T J_c`` and ``m_c = J_c^T 1``: one ``C x C`` solve.
+    """
+    AK = Aplus @ K                                               # (C, P, P)
+    own = np.einsum("cpp->c", AK)
+    cross = np.einsum("dpq,cqp->cd", AK, AK)                     # tr(A+ K_d A+ K_c)
+    Am = m @ Aplus                                               # (C, P)
+    own_m = np.einsum("cp,cp->c", Am, m)
+    cross_m = np.einsum("cp,dpq,cq->cd", Am, K, Am)              # m_c A+ K_d A+ m_c
+    M = np.diag(n - 2 * w * own) + cross * (w * w)[None, :]
+    U = np.diag(n - 2 * w * own_m) + cross_m * (w * w)[None, :]
+    out = np.linalg.solve((M - U / n) / n, seen)
+    return np.where(out > 0, out, seen)
+
+
+def _lag_sums(X: np.ndarray, Y: np.ndarray, lags: int) -> np.ndarray:
+    """``(lags, C)``: ``sum_i X[c, i] . Y[c, i + k]``, the k-th superdiagonal of ``X_c Y_c^T``."""
+    n = X.shape[1]
+    return np.stack([np.einsum("cnp,cnp->c", X[:, :n - k], Y[:, k:]) for k in range(lags)])
+
+
+def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray, Ainv=None) -> np.ndarray:
+    """The middle ``B`` of the sandwich covariance ``A^-1 B A^-1``.
+
+    Parameters
+    ----------
+    J : ndarray (N, C, P)
+        Output sensitivities at the solution.
+    w : ndarray (C,)
+        The channels' weights in the fit, ``1/sigma_c^2``.
+    e : ndarray (N, C)
+        Residuals.
+    Ainv : ndarray (P, P), optional
+        The inverse of the information matrix ``sum_c w_c J_c^T J_c`` (its
+        pseudo-inverse is formed when not given).
+
+    Returns
+    -------
+    ndarray (P, P)
+        For white residuals about ``sum_c w_c^2 s_c^2 J_c^T J_c``, ``s_c^2`` the
+        channel's noise variance (the residuals' variance, corrected for the
+        degrees of freedom the fit takes).
+    """
+    N, C, P = J.shape
+    Jt = np.ascontiguousarray(J.transpose(1, 0, 2))                 # (C, N, P)
+    if Ainv is None:
+        Ainv = np.linalg.pinv((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))
+    Aplus = Ainv
+    first = autocovariances(e, min(MAX_ORDER, N // 10) + 1)          # (lags, C)
+    orders = np.array([ar_order(first[:, c], N) for c in range(C)])
+    lags = int(orders.max()) + 1
+    seen = first[:lags]
+    if lags == 1:                         # white residuals on every channel: a linear system
+        K = np.einsum("cnp,cnq->cpq", Jt, Jt)
+        return np.einsum("c,cpq->pq", w * w * white_variances(K, Jt.sum(axis=1), w, seen[0], Aplus, N), K)
+    own = np.arange(lags)[:, None] <= orders[None, :]               # each channel's own lags
+    cols = np.concatenate((w[:, None, None] * Jt, np.ones((C, N, 1))), axis=2)   # w J and 1
+    wJ = cols[:, :, :P].reshape(-1, P)
+    R = last = seen.copy()
+    JA = Jt @ Aplus
+    ks = np.arange(lags)
+    for it in range(ITERATIONS + 1):
+        models = []
+        for c in range(C):
+            coefs, _ = levinson(R[:, c], orders[c])
+            if len(coefs) <= orders[c]:   # a correction left the stationary processes: undo it
+                R[:, c] = last[:, c]
+                coefs, _ = levinson(R[:, c], orders[c])
+            models.append(np.array(coefs[-1]))
+        SG = np.stack([_toeplitz_times(ar_autocovariance(R[:, c], models[c], N), cols[c])
+                       for c in range(C)])                          # Sigma_c w_c J_c and Sigma_c 1
+        G, S1 = SG[:, :, :P], SG[:, :, P]
+        B = wJ.T @ G.reshape(-1, P)
+        if it == ITERATIONS:
+            break
+        # the residuals' expected autocovariances: (I - H) Sigma (I - H)^T, then the mean removed
+        JM = Jt @ (Aplus @ B @ Aplus)
+        d = (N - ks)[:, None] * R - _lag_sums(JA, G, lags) - _lag_sums(G, JA, lags) + _lag_sums(JM, Jt, lags)
+        u = S1 - (JA @ G.sum(axis=1)[:, :, None] + G @ JA.sum(axis=1)[:, :, None]
+                  - JM @ Jt.sum(axis=1)[:, :, None])[:, :, 0]
+        s = u.sum(axis=1)
+        cs = np.cumsum(u, axis=1)
+        head = s[None, :] - np.concatenate((np.zeros((1, C)), cs[:, :lags - 1].T))   # sum u[k:]
+        tail = cs[:, N - 1 - ks].T                                                     # sum u[:N-k]
+        expected = (d - (head + tail) / N + s[None, :] * (N - ks)[:, None] / N ** 2) / N
+        miss = np.where(own, seen - expected, 0.0)
+        if np.max(np.abs(miss) / np.where(seen[0] > 0, seen[0], 1.0)) < SETTLED:
+            break
+        # expected is linear in R: scale R to the observed variance, then mend the other lags
+        scale = np.where(expected[0] > 0, seen[0] / np.where(expected[0] > 0, expected[0], 1.0), 1.0)
+        last = R.copy()
+        R = scale * R + np.where(own, seen - scale * expected, 0.0)
+    return B
