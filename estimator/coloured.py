@@ -185,8 +185,9 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray, Ainv=None)
     lags = int(orders.max()) + 1
     seen = first[:lags]
     if lags == 1:                         # white residuals on every channel: a linear system
-        K = np.einsum("cnp,cnq->cpq", Jt, Jt)
-        return np.einsum("c,cpq->pq", w * w * white_variances(K, Jt.sum(axis=1), w, seen[0], Aplus, N), K)
+        K = np.swapaxes(Jt, 1, 2) @ Jt
+        s2 = white_variances(K, Jt.sum(axis=1), w, seen[0], Aplus, N)
+        return ((w * w * s2) @ K.reshape(C, -1)).reshape(P, P)
     own = np.arange(lags)[:, None] <= orders[None, :]               # each channel's own lags
     cols = np.concatenate((w[:, None, None] * Jt, np.ones((C, N, 1))), axis=2)   # w J and 1
     wJ = cols[:, :, :P].reshape(-1, P)
