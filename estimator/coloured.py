@@ -22,18 +22,26 @@ order that BIC picks on the residuals (up to ``MAX_ORDER``).  Its
 autocovariances at lags ``0..p`` are those for which the residuals the fit
 would leave, ``(I - H) e`` with ``H`` the fit's weighted projection and the
 mean removed, have the autocovariances observed: a linear system in the
-channels' variances when every order is 0, a fixed point reached in a few
-iterations otherwise.  Beyond lag ``p`` the model's recursion extends them,
-so ``B`` takes every lag (Toeplitz products, dense or by FFT).  On the
-100-sample Table 1 window this gives 0.90-1.00 of the scatter for AR(1)
-noise, 0.89-1.00 for oscillatory AR(2) noise, and 0.93-1.02 for white noise
-(200 seeds each; 0.68-0.80, 1.02-1.16 and 0.92-1.01 by the sample
-autocorrelation).
+channels' variances when every order is 0, a fixed point otherwise.  Its
+steps are halved where they would leave the stationary processes or raise
+the variance beyond ``MAX_GAIN`` times the residuals'; in a window only a
+few correlation times long the fit absorbs so much of the noise that the
+fixed point may not be reached, and then the closest iterate serves and the
+fit warns (``MISS_WARNING``).  Beyond lag ``p`` the model's recursion
+extends the autocovariances, so ``B`` takes every lag (Toeplitz products,
+dense or by FFT).
+
+On the 100-sample Table 1 window this gives 0.91-1.00 of the Monte Carlo
+scatter for AR(1) noise of coefficient 0.8, 0.90-1.07 for AR(2) noise with a
+resonance, and 0.93-1.02 for white noise (200 seeds each; 0.68-0.80 for the
+AR(1) noise by the sample autocorrelation), and 0.97-1.00 on a 1000-sample
+record (0.92-0.96).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import fft as sp_fft
@@ -43,12 +51,20 @@ from scipy.signal import lfilter, lfiltic
 MAX_ORDER = 8
 """Highest autoregressive order tried (and at most a tenth of the samples)."""
 
-ITERATIONS = 6
+ITERATIONS = 8
 """At most this many corrections for what the fit absorbs."""
 
 SETTLED = 1e-3
 """The corrections stop when the expected and observed autocovariances agree to this
 fraction of the variance."""
+
+MISS_WARNING = 0.05
+"""A noise model that misses the residuals' autocovariance by more than this fraction of their
+variance gives sigmas to be taken as approximate (the fit says so)."""
+
+MAX_GAIN = 10.0
+"""The noise variance is kept within this factor of the residuals' (a window shorter than a
+few correlation times would otherwise let the fixed point drift)."""
 
 DENSE_UP_TO = 512
 """Samples up to which the noise's Toeplitz matrix is formed and multiplied (BLAS); beyond,
@@ -133,7 +149,8 @@ def white_variances(K, m, w, seen, Aplus, n):
         n E_c = n s_c^2 - 2 w_c s_c^2 tr(A^+ K_c) + sum_d w_d^2 s_d^2 tr(A^+ K_d A^+ K_c) - u_c / n
         u_c   = n s_c^2 - 2 w_c s_c^2 m_c^T A^+ m_c + sum_d w_d^2 s_d^2 m_c^T A^+ K_d A^+ m_c
 
-    with ``K_c = J_c^T J_c`` and ``m_c = J_c^T 1``: one ``C x C`` solve.
+    with ``K_c = J_c^T J_c`` and ``m_c = J_c^T 1``: one ``C x C`` solve.  Where it has no
+    positive solution within ``MAX_GAIN`` of ``seen`` (as many parameters as samples), ``seen``.
     """
     AK = Aplus @ K                                               # (C, P, P)
     own = np.einsum("cpp->c", AK)
@@ -143,8 +160,11 @@ def white_variances(K, m, w, seen, Aplus, n):
     cross_m = np.einsum("cp,dpq,cq->cd", Am, K, Am)              # m_c A+ K_d A+ m_c
     M = np.diag(n - 2 * w * own) + cross * (w * w)[None, :]
     U = np.diag(n - 2 * w * own_m) + cross_m * (w * w)[None, :]
-    out = np.linalg.solve((M - U / n) / n, seen)
-    return np.where(out > 0, out, seen)
+    try:
+        out = np.linalg.solve((M - U / n) / n, seen)
+    except np.linalg.LinAlgError:         # no degrees of freedom left to tell the noise
+        return seen
+    return out if np.all(out > 0) and np.all(out <= MAX_GAIN * seen) else seen
 
 
 def _lag_sums(X: np.ndarray, Y: np.ndarray, lags: int) -> np.ndarray:
@@ -153,7 +173,45 @@ def _lag_sums(X: np.ndarray, Y: np.ndarray, lags: int) -> np.ndarray:
     return np.stack([np.einsum("cnp,cnp->c", X[:, :n - k], Y[:, k:]) for k in range(lags)])
 
 
-def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray, Ainv=None) -> np.ndarray:
+@dataclass(frozen=True)
+class ColouredInformation:
+    """The middle of the sandwich and how well the noise model reproduces the residuals.
+
+    Attributes
+    ----------
+    B : ndarray (P, P)
+    orders : tuple of int
+        Each channel's autoregressive order.
+    variances : ndarray (C,)
+        Each channel's noise variance in that model.
+    miss : float
+        The largest difference, as a fraction of the residual variance, between the
+        residuals' observed autocovariances and those the noise model implies (below
+        ``SETTLED`` when the fixed point was reached).
+    """
+
+    B: np.ndarray
+    orders: tuple
+    variances: np.ndarray
+    miss: float
+
+    @property
+    def settled(self) -> bool:
+        return self.miss < SETTLED
+
+    @property
+    def approximate(self) -> bool:
+        return self.miss > MISS_WARNING
+
+
+def _projection_inverse(A: np.ndarray) -> np.ndarray:
+    """Pseudo-inverse of the information matrix, its columns scaled to a unit diagonal
+    first (the parameters' scales differ by many orders)."""
+    d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
+    return np.linalg.pinv(A / np.outer(d, d), rcond=1e-12, hermitian=True) / np.outer(d, d)
+
+
+def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray) -> ColouredInformation:
     """The middle ``B`` of the sandwich covariance ``A^-1 B A^-1``.
 
     Parameters
@@ -164,22 +222,19 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray, Ainv=None)
         The channels' weights in the fit, ``1/sigma_c^2``.
     e : ndarray (N, C)
         Residuals.
-    Ainv : ndarray (P, P), optional
-        The inverse of the information matrix ``sum_c w_c J_c^T J_c`` (its
-        pseudo-inverse is formed when not given).
 
     Returns
     -------
-    ndarray (P, P)
-        For white residuals about ``sum_c w_c^2 s_c^2 J_c^T J_c``, ``s_c^2`` the
-        channel's noise variance (the residuals' variance, corrected for the
-        degrees of freedom the fit takes).
+    ColouredInformation
+        ``B`` is, for white residuals, ``sum_c w_c^2 s_c^2 J_c^T J_c`` with ``s_c^2``
+        the channel's noise variance (the residuals' variance, corrected for the
+        degrees of freedom the fit takes).  Where the fixed point is not reached
+        (a correlation time that is a large part of the window: what the fit
+        absorbs then hardly tells the noise), the iterate that came closest.
     """
     N, C, P = J.shape
     Jt = np.ascontiguousarray(J.transpose(1, 0, 2))                 # (C, N, P)
-    if Ainv is None:
-        Ainv = np.linalg.pinv((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))
-    Aplus = Ainv
+    Aplus = _projection_inverse((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))
     first = autocovariances(e, min(MAX_ORDER, N // 10) + 1)          # (lags, C)
     orders = np.array([ar_order(first[:, c], N) for c in range(C)])
     lags = int(orders.max()) + 1
@@ -187,30 +242,24 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray, Ainv=None)
     if lags == 1:                         # white residuals on every channel: a linear system
         K = np.swapaxes(Jt, 1, 2) @ Jt
         s2 = white_variances(K, Jt.sum(axis=1), w, seen[0], Aplus, N)
-        return ((w * w * s2) @ K.reshape(C, -1)).reshape(P, P)
+        return ColouredInformation(((w * w * s2) @ K.reshape(C, -1)).reshape(P, P), (0,) * C, s2, 0.0)
     own = np.arange(lags)[:, None] <= orders[None, :]               # each channel's own lags
     cols = np.concatenate((w[:, None, None] * Jt, np.ones((C, N, 1))), axis=2)   # w J and 1
     wJ = cols[:, :, :P].reshape(-1, P)
-    R = last = seen.copy()
     JA = Jt @ Aplus
     ks = np.arange(lags)
-    for it in range(ITERATIONS + 1):
-        models = []
-        for c in range(C):
-            coefs, _ = levinson(R[:, c], orders[c])
-            if len(coefs) <= orders[c]:   # a correction left the stationary processes: undo it
-                R[:, c] = last[:, c]
-                coefs, _ = levinson(R[:, c], orders[c])
-            models.append(np.array(coefs[-1]))
-        SG = np.stack([_toeplitz_times(ar_autocovariance(R[:, c], models[c], N), cols[c])
-                       for c in range(C)])                          # Sigma_c w_c J_c and Sigma_c 1
+    var = np.where(seen[0] > 0, seen[0], 1.0)
+    R = seen.copy()
+    best = None
+    for _ in range(ITERATIONS + 1):
+        full = np.stack([ar_autocovariance(R[:, c], _model(R[:, c], orders[c]), N) for c in range(C)])
+        SG = np.stack([_toeplitz_times(full[c], cols[c]) for c in range(C)])   # Sigma w J, Sigma 1
         G, S1 = SG[:, :, :P], SG[:, :, P]
         B = wJ.T @ G.reshape(-1, P)
-        if it == ITERATIONS:
-            break
         # the residuals' expected autocovariances: (I - H) Sigma (I - H)^T, then the mean removed
         JM = Jt @ (Aplus @ B @ Aplus)
-        d = (N - ks)[:, None] * R - _lag_sums(JA, G, lags) - _lag_sums(G, JA, lags) + _lag_sums(JM, Jt, lags)
+        d = (N - ks)[:, None] * full[:, :lags].T - _lag_sums(JA, G, lags) - _lag_sums(G, JA, lags) \
+            + _lag_sums(JM, Jt, lags)
         u = S1 - (JA @ G.sum(axis=1)[:, :, None] + G @ JA.sum(axis=1)[:, :, None]
                   - JM @ Jt.sum(axis=1)[:, :, None])[:, :, 0]
         s = u.sum(axis=1)
@@ -218,11 +267,35 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray, Ainv=None)
         head = s[None, :] - np.concatenate((np.zeros((1, C)), cs[:, :lags - 1].T))   # sum u[k:]
         tail = cs[:, N - 1 - ks].T                                                     # sum u[:N-k]
         expected = (d - (head + tail) / N + s[None, :] * (N - ks)[:, None] / N ** 2) / N
-        miss = np.where(own, seen - expected, 0.0)
-        if np.max(np.abs(miss) / np.where(seen[0] > 0, seen[0], 1.0)) < SETTLED:
+        miss = float(np.max(np.abs(np.where(own, seen - expected, 0.0)) / var))
+        if best is None or miss < best.miss:
+            best = ColouredInformation(B, tuple(int(p) for p in orders), R[0].copy(), miss)
+        if miss < SETTLED:
             break
-        # expected is linear in R: scale R to the observed variance, then mend the other lags
-        scale = np.where(expected[0] > 0, seen[0] / np.where(expected[0] > 0, expected[0], 1.0), 1.0)
-        last = R.copy()
-        R = scale * R + np.where(own, seen - scale * expected, 0.0)
-    return B
+        R = _stepped(R, seen, expected, own, orders)
+    return best
+
+
+def _model(r: np.ndarray, p: int) -> np.ndarray:
+    """The ``AR(p)`` coefficients of the autocovariances ``r`` (stationary by construction)."""
+    return np.array(levinson(r, p)[0][-1])
+
+
+def _stepped(R, seen, expected, own, orders):
+    """The next iterate: ``R`` scaled so that the expected variance is the one observed
+    (``expected`` is linear in ``R``), the other own lags mended by the difference;
+    per channel the step is halved until the autocovariances stay those of a
+    stationary process and the variance within ``MAX_GAIN`` of the residuals'."""
+    scale = np.where(expected[0] > 0, seen[0] / np.where(expected[0] > 0, expected[0], 1.0), 1.0)
+    step = scale * R + np.where(own, seen - scale * expected, 0.0) - R
+    out = R.copy()
+    for c in range(R.shape[1]):
+        lam = 1.0
+        while lam >= 1.0 / 16:
+            trial = R[:, c] + lam * step[:, c]
+            if (0.0 < trial[0] <= MAX_GAIN * seen[0, c]
+                    and len(levinson(trial, orders[c])[0]) > orders[c]):
+                out[:, c] = trial
+                break
+            lam /= 2.0
+    return out

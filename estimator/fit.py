@@ -348,7 +348,12 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))
     cov = Ainv @ B @ Ainv
-    cov_coloured = Ainv @ coloured_information(linear.jac, inv ** 2, e, None if unidentified else Ainv) @ Ainv
+    colour = coloured_information(linear.jac, inv ** 2, e)
+    cov_coloured = Ainv @ colour.B @ Ainv
+    if colour.approximate:
+        warnings.append(f"coloured sigmas approximate: the residuals' noise model misses their "
+                        f"autocovariance by {colour.miss:.0%} of the variance (a correlation time "
+                        "that is a large part of the window)")
     sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
     fitted = params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
     near = np.isclose(x, lo) | np.isclose(x, hi)

@@ -115,7 +115,9 @@ def test_the_noise_model_leaves_residuals_with_the_autocovariances_observed():
     got = _expected_residual_autocovariance(J, w_off, [v * np.eye(N) for v in s2_off], 1)[0]
     np.testing.assert_allclose(got, seen0, rtol=1e-10)
     # coloured: rebuild the model the function settles on and push it through the dense projection
-    B = coloured.coloured_information(J, w, e, Ainv)
+    out = coloured.coloured_information(J, w, e)
+    assert out.settled and out.orders[0] == 0 and min(out.orders[1:]) >= 1
+    B = out.B
     first = coloured.autocovariances(e, coloured.MAX_ORDER + 1)
     orders = [coloured.ar_order(first[:, c], N) for c in range(C)]
     assert orders[0] == 0 and orders[1] >= 1 and orders[2] >= 1
@@ -169,3 +171,52 @@ def test_coloured_sigmas_match_the_scatter_on_the_short_table1_window():
     assert np.all(np.mean(white, axis=0) / scatter < 0.5)
     ratio = np.mean(corrected, axis=0) / scatter
     assert np.all((ratio > 0.8) & (ratio < 1.2)), ratio
+
+
+def test_an_unidentified_direction_leaves_the_identified_block_as_it_was():
+    # a parameter that duplicates another: the fit's projection is the same, so is the middle
+    rng = np.random.default_rng(5)
+    N, C, P = 150, 4, 4
+    J = rng.normal(size=(N, C, P)) * np.array([1.0, 1e3, 1e-2, 5.0])    # scales far apart
+    e = ar_noise((N, C), np.ones(C), (0.8,), 21)
+    w = np.array([1.0, 2.0, 0.5, 1.0])
+    once = coloured.coloured_information(J, w, e)
+    twice = coloured.coloured_information(np.concatenate((J, J[:, :, 1:2]), axis=2), w, e)
+    assert once.orders == twice.orders and once.settled and twice.settled
+    np.testing.assert_allclose(twice.B[:P, :P], once.B, rtol=1e-6)
+
+
+def test_degenerate_channels_give_finite_middles():
+    rng = np.random.default_rng(6)
+    N, C, P = 60, 4, 5
+    J = rng.normal(size=(N, C, P))
+    e = ar_noise((N, C), np.ones(C), (0.8,), 22)
+    e[:, 3] = 0.0                                            # a channel fitted exactly
+    w = np.array([1.0, 1.0, 0.0, 1.0])                       # and one left out of the fit
+    out = coloured.coloured_information(J, w, e)
+    assert np.all(np.isfinite(out.B)) and np.all(np.linalg.eigvalsh(out.B) > -1e-9 * np.abs(out.B).max())
+    tiny = coloured.coloured_information(J[:5, :1], np.ones(1), e[:5, :1])   # as many parameters as samples
+    assert np.all(np.isfinite(tiny.B))
+
+
+def test_a_window_of_few_correlation_times_is_flagged_and_stays_bounded():
+    # AR(1) noise of coefficient 0.97 on the 100-sample Table 1 window: three correlation times;
+    # the fit absorbs most of the slow noise and the fixed point drifts without its bounds
+    from service.table1 import fit_case, load_table1
+    sc = load_table1()
+    flagged = 0
+    for seed in range(8):
+        sim = sc.run(seed=seed, noisy=False)
+        sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
+        data = FlightData(sim.t, sim.y + ar_noise(sim.y.shape, sig, (0.97,), 9_000 + seed), sim.V, sim.qbar,
+                          sim.p, sc.vehicle)
+        r = fit_case(sc, data, "instrument", weights=None)
+        flagged += any("coloured sigmas approximate" in w for w in r.warnings)
+        assert all(r.sigma_coloured(k) > r.sigma(k) for k in ("Cm0", "Cn0", "Cma", "Cza"))
+        # the noise model the covariance came from: its variance within MAX_GAIN of the residuals'
+        e = data.y - r.prediction
+        sig = np.array([r.channels[c].sigma for c in ("q", "r", "ay", "az")])
+        out = coloured.coloured_information(r.linearisation.prediction.jac, 1.0 / sig ** 2, e)
+        assert np.all((out.variances > 0) & (out.variances <= coloured.MAX_GAIN * e.var(axis=0) * (1 + 1e-12)))
+        assert out.approximate == any("coloured sigmas approximate" in w for w in r.warnings)
+    assert flagged >= 4
