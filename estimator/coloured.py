@@ -208,7 +208,9 @@ def _projection_inverse(A: np.ndarray) -> np.ndarray:
     """Pseudo-inverse of the information matrix, its columns scaled to a unit diagonal
     first (the parameters' scales differ by many orders)."""
     d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
-    return np.linalg.pinv(A / np.outer(d, d), rcond=1e-12, hermitian=True) / np.outer(d, d)
+    lam, U = np.linalg.eigh(A / np.outer(d, d))
+    keep = lam > 1e-12 * max(lam.max(), 1e-300)
+    return (U[:, keep] / lam[keep]) @ U[:, keep].T / np.outer(d, d)
 
 
 def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray) -> ColouredInformation:
