@@ -204,16 +204,34 @@ class ColouredInformation:
         return self.miss > MISS_WARNING
 
 
-def _projection_inverse(A: np.ndarray) -> np.ndarray:
-    """Pseudo-inverse of the information matrix, its columns scaled to a unit diagonal
-    first (the parameters' scales differ by many orders)."""
+def information_inverse(A: np.ndarray):
+    """Pseudo-inverse of an information matrix, by the eigendecomposition of ``A`` with
+    its columns scaled to a unit diagonal (the parameters' scales differ by many orders).
+
+    Directions with eigenvalue below ``1e-12`` of the largest (after the scaling) are
+    the ones the data do not identify; they are left out of the inverse.
+
+    Returns
+    -------
+    inverse : ndarray (P, P)
+    null : ndarray (P, k)
+        Those directions, unit vectors in the scaled coordinates (``k = 0`` when
+        every direction is identified).
+    d : ndarray (P,)
+        The scales: ``A / outer(d, d)`` has a unit diagonal.
+    """
     d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
-    lam, U = np.linalg.eigh(A / np.outer(d, d))
-    keep = lam > 1e-12 * max(lam.max(), 1e-300)
-    return (U[:, keep] / lam[keep]) @ U[:, keep].T / np.outer(d, d)
+    dd = np.outer(d, d)
+    lam, U = np.linalg.eigh(A / dd)
+    bad = lam < 1e-12 * max(lam.max(), 1e-300)
+    if not np.any(bad):
+        return np.linalg.inv(A / dd) / dd, U[:, :0], d
+    winv = np.where(bad, 0.0, 1.0 / np.where(bad, 1.0, lam))
+    return (U * winv) @ U.T / dd, U[:, bad], d
 
 
-def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray) -> ColouredInformation:
+def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray,
+                         Aplus: np.ndarray | None = None) -> ColouredInformation:
     """The middle ``B`` of the sandwich covariance ``A^-1 B A^-1``.
 
     Parameters
@@ -224,6 +242,8 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray) -> Coloure
         The channels' weights in the fit, ``1/sigma_c^2``.
     e : ndarray (N, C)
         Residuals.
+    Aplus : ndarray (P, P), optional
+        :func:`information_inverse` of ``sum_c w_c J_c^T J_c``, when the fit has it.
 
     Returns
     -------
@@ -236,7 +256,8 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray) -> Coloure
     """
     N, C, P = J.shape
     Jt = np.ascontiguousarray(J.transpose(1, 0, 2))                 # (C, N, P)
-    Aplus = _projection_inverse((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))
+    if Aplus is None:
+        Aplus = information_inverse((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))[0]
     first = autocovariances(e, min(MAX_ORDER, N // 10) + 1)          # (lags, C)
     orders = np.array([ar_order(first[:, c], N) for c in range(C)])
     lags = int(orders.max()) + 1

@@ -17,7 +17,7 @@ from typing import Mapping
 import numpy as np
 from scipy.optimize import least_squares
 
-from .coloured import coloured_information
+from .coloured import coloured_information, information_inverse
 from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
 from .gauss_newton import GaussNewtonResult, gauss_newton
@@ -344,11 +344,11 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     rows = Jw.reshape(-1, P)
     A = rows.T @ rows
     B = (rows * np.tile(R * inv ** 2, data.n)[:, None]).T @ rows
-    Ainv, unidentified = _pinv(A, names)
+    Ainv, unidentified, Aplus = _pinv(A, names)
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))
     cov = Ainv @ B @ Ainv
-    colour = coloured_information(linear.jac, inv ** 2, e)
+    colour = coloured_information(linear.jac, inv ** 2, e, Aplus)
     cov_coloured = Ainv @ colour.B @ Ainv
     if colour.approximate:
         warnings.append(f"coloured sigmas approximate: the residuals' noise model misses their "
@@ -376,22 +376,17 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
                                     solution=(np.array(x, dtype=float), pred)))
 
 
-def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str]]:
-    """Inverse of the information matrix, by scaled eigen-decomposition.
+def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Inverse of the information matrix (:func:`estimator.coloured.information_inverse`).
 
-    Directions with eigenvalue below ``1e-12`` of the largest (after scaling
-    to unit diagonal) are not identified by the data; their parameters are
-    named and their variance comes out large rather than as a crash.
+    The parameters of the directions the data do not identify are named, and
+    their variance comes out large rather than as a crash.  Also returns the
+    plain pseudo-inverse, which the coloured covariance projects with.
     """
-    d = np.sqrt(np.clip(np.diag(A), 1e-300, None))
-    As = A / np.outer(d, d)
-    w, U = np.linalg.eigh(As)
-    bad = w < 1e-12 * max(w.max(), 1e-300)
-    if not np.any(bad):
-        return np.linalg.inv(As) / np.outer(d, d), []
-    winv = np.where(bad, 0.0, 1.0 / np.where(bad, 1.0, w))
-    inv = (U * winv) @ U.T / np.outer(d, d)
-    weak = np.abs(U[:, bad]).max(axis=1) > 0.3
+    plain, null, d = information_inverse(A)
+    if not null.shape[1]:
+        return plain, [], plain
+    weak = np.abs(null).max(axis=1) > 0.3
     # unidentified directions: give them infinite variance along the null space
-    inv = inv + (U[:, bad] @ U[:, bad].T) / np.outer(d, d) * 1e30
-    return inv, [n for n, flag in zip(names, weak) if flag]
+    inv = plain + (null @ null.T) / np.outer(d, d) * 1e30
+    return inv, [n for n, flag in zip(names, weak) if flag], plain

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal, stats
 
+from .coloured import autocovariances
 from .effects.base import Context, Motion
 from .model import Model
 from .parameters import ParameterSet
@@ -181,12 +182,13 @@ def _effective_samples(e: np.ndarray, max_lag: int = 50) -> float:
 
 
 def _ljung_box_p(e: np.ndarray, lags: int = 20) -> float:
-    e = e - e.mean()
     n = e.size
-    var = e @ e
-    if var == 0 or n < 3 * lags:
+    if n < 3 * lags:
         return 1.0
-    r = np.array([(e[:-k] @ e[k:]) / var for k in range(1, lags + 1)])
+    acov = autocovariances(e[:, None], lags + 1)[:, 0]
+    if acov[0] == 0:
+        return 1.0
+    r = acov[1:] / acov[0]
     q = n * (n + 2) * np.sum(r ** 2 / (n - np.arange(1, lags + 1)))
     return float(stats.chi2.sf(q, lags))
 
