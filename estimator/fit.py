@@ -20,7 +20,7 @@ from scipy.optimize import least_squares
 from .coloured import coloured_information, information_inverse
 from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
-from .gauss_newton import GaussNewtonResult, gauss_newton
+from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton
 from .model import Model
 from .parameters import Entry, ParameterSet
 from .predict import predict
@@ -195,6 +195,10 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
     start, and the previous outputs and Jacobian slide on to the new span
     (:func:`estimator.slide.slid`); otherwise from the new data's first
     samples.  On the same grid the previous Jacobian serves as it is.
+
+    Keywords: ``weights``, ``max_passes``, ``max_evaluations`` and ``tol`` as
+    :func:`fit` has them, and ``step_tol``, the Gauss-Newton step test
+    (fraction of every sigma, default ``STEP_TOL``).
     """
     model = model or result.model
     t0 = time.perf_counter()
@@ -217,7 +221,7 @@ def refit(result: FitResult, data: FlightData, model: Model | None = None, **kw)
                 params = params.with_values(params.clipped(dict(zip(params.free_names, known.theta))))
     out = _solve(model, data, params, kw.get("weights"), kw.get("max_passes", 8),
                  kw.get("max_evaluations", 200), [], tol=kw.get("tol", 1e-9), sigma=sigma,
-                 newton_first=True, known=known)
+                 newton_first=True, known=known, step_tol=kw.get("step_tol", STEP_TOL))
     return _timed(out, time.perf_counter() - t0)
 
 
@@ -231,11 +235,13 @@ def _interior(x, lo, hi):
 
 
 def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
-           tol: float = 1e-9, sigma=None, newton_first: bool = False, known=None) -> FitResult:
+           tol: float = 1e-9, sigma=None, newton_first: bool = False, known=None,
+           step_tol: float = STEP_TOL) -> FitResult:
     """One fit from ``params`` as given; ``sigma`` (4,) starts the ML noise passes.
 
     ``newton_first``: Gauss-Newton steps (:mod:`estimator.gauss_newton`) first,
-    and ``least_squares`` only if they do not converge inside the bounds;
+    ending when the next step is below ``step_tol`` of every sigma, and
+    ``least_squares`` only if they do not converge inside the bounds;
     otherwise ``least_squares`` alone (``tol`` is its tolerance).  ``known``:
     a :class:`~estimator.results.Linearisation` on this grid, whose Jacobian
     serves the first step.
@@ -310,7 +316,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         res = None
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
-                res = gauss_newton(fun_jac, x, lo, hi, jacobian_at=held)
+                res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held)
             x = res.x
         if res is None or not res.converged:
             try:

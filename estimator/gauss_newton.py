@@ -27,6 +27,12 @@ import numpy as np
 STEP_TOL = 0.01
 """A fit has converged when its next step is below this fraction of every sigma."""
 
+BEND_TOL = 0.01
+"""A Jacobian whose relative change (its bend) over the chord steps exceeds this is
+evaluated afresh before the end, whatever the step test: the covariance, and a chord step's
+fixed point, are off by about the bend (times a sigma).  It is ``STEP_TOL`` of the
+batch fits; a looser step test (the sliding windows') leaves it as it is."""
+
 CHORD = 5.0
 """Within this many sigmas of where it was evaluated a Jacobian serves for further steps
 (chord steps), and only the residuals are evaluated at the points they reach."""
@@ -122,7 +128,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     steps converge to a point off the solution by about the Jacobian's
     relative change times a sigma: that change (the ``bend``) is estimated
     from how far the residuals departed from the linear prediction, and a
-    bend above ``step_tol`` calls for a fresh Jacobian before the end, and
+    bend above ``BEND_TOL`` calls for a fresh Jacobian before the end, and
     for plain Gauss-Newton steps from then on.  So does a Jacobian more than
     ``REACH`` sigmas from the point where the test is met.
 
@@ -171,7 +177,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         step, sigma = _step(r, J, damping, parts[1])
         small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
         near_end = handed or np.all(np.abs(x - x_J) <= REACH * sigma)
-        reached = x_J is x or (bend <= step_tol and near_end)
+        reached = x_J is x or (bend <= BEND_TOL and near_end)
         if small and reached:
             return GaussNewtonResult(x, cost, True, nfev, njev,
                                      f"the next step is below {step_tol:g} of every sigma", x_J)
@@ -197,7 +203,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
                 seen = 2.0 * float(np.linalg.norm(r_new - r - change)) / max(float(np.linalg.norm(change)),
                                                                               1e-300)
                 bend = seen if np.isinf(bend) else max(bend, seen)
-                chordable = bend <= step_tol
+                chordable = bend <= BEND_TOL
             x, r, cost = trial, r_new, cost_new
             if short:
                 chords += 1

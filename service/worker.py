@@ -125,6 +125,16 @@ class WindowResult:
 SLIDING_TOL = 1e-6
 """Relative tolerance of a warm window fit: a window's solution moves far less than its sigmas."""
 
+SLIDING_STEP_TOL = 0.05
+"""A window's fit ends when its next step is below this fraction of every sigma.
+
+The batch fits stop at ``estimator.gauss_newton.STEP_TOL`` (0.01).  A window's
+estimate moves by 0.3-0.6 of a sigma from one window to the next (median on
+the pipeline benchmark's flight), and an iteration error of 0.05 sigma adds
+at most 0.25 % to the variance; the test's last Jacobian step is spared in
+most windows late in a flight, where the Jacobian bends (the test of the
+Jacobian's bend stays as tight)."""
+
 
 def misfit(result: FitResult, floor: np.ndarray) -> float:
     """Mean over channels of ``(residual rms / noise floor)^2``: about 1 for a good model."""
@@ -440,7 +450,8 @@ class WindowWorker:
             last, last_misfit = prev
             try:
                 if last.fit.model.effects == model.effects:
-                    warm = refit(last.fit, data, weights=self.weights, tol=SLIDING_TOL)
+                    warm = refit(last.fit, data, weights=self.weights, tol=SLIDING_TOL,
+                                 step_tol=SLIDING_STEP_TOL)
                 else:                                   # the model changed: the new one's parameter set
                     params = warm_parameters(template, last.fit.parameters, data, keep)
                     warm = fit(model, data, params, guess=False, weights=self.weights)

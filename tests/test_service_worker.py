@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import service.worker as worker_module
+from estimator.gauss_newton import STEP_TOL
 from helpers import ROCKET
 from replay.frames import FlightFrame, ImuFrame
 from replay.serial_out import recording_frames
@@ -98,8 +99,10 @@ def test_overlapping_windows_slide_on_without_a_jacobian_of_their_own_to_the_win
     monkeypatch.setattr(fit_module, "slid", lambda *a, **k: None)
     for prev, r in zip(recent[-3:-1], recent[-2:]):          # the window's own Jacobian: the same
         alone = fit_module.refit(prev.fit, r.data, tol=worker_module.SLIDING_TOL)
+        # each stops within its step test of the solution: the worker's and the batch fits'
+        bound = worker_module.SLIDING_STEP_TOL + STEP_TOL
         for n in r.fit.free_names:
-            assert abs(r.fit.value(n) - alone.value(n)) <= 0.03 * alone.sigma(n), n
+            assert abs(r.fit.value(n) - alone.value(n)) <= bound * alone.sigma(n), n
 
 
 def test_behind_real_time_it_skips_windows_counts_them_and_memory_stays_bounded(flight):

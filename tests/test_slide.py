@@ -7,12 +7,14 @@ import pytest
 
 import estimator.fit as fit_module
 from estimator.fit import fit, parameters_for, refit
+from estimator.gauss_newton import STEP_TOL
 from estimator.model import Model
 from estimator.predict import predict
 from estimator.results import Linearisation
 from estimator.slide import slid
 from estimator.vehicle import FlightData
-from helpers import decaying_flight, simulated
+from helpers import X0, decaying_flight, simulated
+from service.worker import SLIDING_STEP_TOL
 from test_effects import TRUE_VALUES
 
 NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
@@ -108,6 +110,36 @@ def test_sliding_windows_refit_without_a_jacobian_of_their_own_and_agree_with_fi
             assert r.sigma(n) == pytest.approx(own.sigma(n), rel=0.02), n
         np.testing.assert_allclose(r.prediction, predict(model, r.parameters, window(data, k)).y, rtol=0,
                                    atol=1e-10)
+
+
+def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_no_estimate_beyond_it():
+    # motion near the noise (the state at 2 % of the usual start): Cmq and the gyro barely
+    # identified, the Jacobian bends within a sigma, and the tight test's last step takes a
+    # second Jacobian in most windows
+    effects = ("trim", "gyro_dynamics")
+    data, _, true = simulated(effects, {"Cm0": 0.002, "Cn0": -0.0015, "gyro_wn": 150.0, "gyro_zeta": 0.6},
+                              duration=0.6, noise=NOISE, seed=2, x0=tuple(0.02 * np.array(X0)),
+                              flight=decaying_flight(1.0))
+    model = Model(effects)
+    params = parameters_for(model).with_values({k: v for k, v in true.items() if k in model.default_parameters()})
+
+    def win(k):
+        s = slice(k * STEP, k * STEP + 200)
+        return FlightData(data.t[s], data.y[s], data.V[s], data.qbar[s], data.p[s], data.vehicle)
+
+    chain = [fit(model, win(0), params)]
+    tight_jacobians = loose_jacobians = 0
+    for k in range(1, 21):
+        tight = refit(chain[-1], win(k))
+        loose = refit(chain[-1], win(k), step_tol=SLIDING_STEP_TOL)
+        assert tight.converged and loose.converged
+        tight_jacobians += tight.iterations
+        loose_jacobians += loose.iterations
+        for n in tight.free_names:
+            assert abs(loose.value(n) - tight.value(n)) <= (SLIDING_STEP_TOL + STEP_TOL) * tight.sigma(n), (k, n)
+            assert loose.sigma(n) == pytest.approx(tight.sigma(n), rel=0.02), (k, n)
+        chain.append(loose)
+    assert loose_jacobians <= 0.75 * tight_jacobians, (loose_jacobians, tight_jacobians)
 
 
 def test_windows_do_not_slide_where_the_shift_would_not_hold(flight):
