@@ -6,7 +6,12 @@ as fast as it reads), the sliding-window worker (0.2 s windows every 20 ms,
 the REST state and a Rerun ``.rrd`` file.  Prints the seconds of flight
 processed per second of wall time, and the per-window fit time.
 
-Run: ``python benchmarks/pipeline.py [--window 0.2] [--step 0.02]``
+``--breakdown`` runs the worker alone on the same flight (its own thread, no
+ingest thread, REST or Rerun) and prints where its CPU time goes per window,
+with timers around the calls (``time.thread_time``), and what a prediction
+costs before it touches a sample and per sample.
+
+Run: ``python benchmarks/pipeline.py [--window 0.2] [--step 0.02] [--breakdown]``
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import json
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -24,9 +30,16 @@ import numpy as np  # noqa: E402
 
 from _common import machine  # noqa: E402
 from estimator.scenario import Scenario  # noqa: E402
+from replay.recording import read_recording  # noqa: E402
 from replay.scenario_file import write_simulation  # noqa: E402
+from replay.serial_out import recording_frames  # noqa: E402
+from service.options import setup  # noqa: E402
 from service.pipeline import build_pipeline  # noqa: E402
 from service.settings import Settings  # noqa: E402
+from service.worker import WindowWorker  # noqa: E402
+
+EFFECTS = ("trim", "gyro_dynamics")
+FIX = ("Cy0", "Cz0")
 
 SCENARIO = {
     "name": "ten_seconds",
@@ -48,8 +61,8 @@ def main(window: float, step: float):
         sc = Scenario.from_dict(SCENARIO)
         rec_path = Path(d) / "ten.mcap"
         write_simulation(rec_path, sc, sc.run(seed=1))
-        settings = Settings(replay=str(rec_path), speed=0.0, effects=("trim", "gyro_dynamics"),
-                            fix=("Cy0", "Cz0"), window=window, step=step, max_backlog=10 ** 6,
+        settings = Settings(replay=str(rec_path), speed=0.0, effects=EFFECTS,
+                            fix=FIX, window=window, step=step, max_backlog=10 ** 6,
                             rerun=f"save:{Path(d) / 'run.rrd'}", history=10 ** 6)
         pipe = build_pipeline(settings)
         t0 = time.perf_counter()
@@ -80,9 +93,107 @@ def main(window: float, step: float):
     print(f"to keep up with real time at this step a window must fit in {step * 1e3:.0f} ms")
 
 
+class Timers:
+    """CPU seconds of the calling thread inside some functions, and their calls."""
+
+    def __init__(self):
+        self.seconds = defaultdict(float)
+        self.calls = defaultdict(int)
+
+    def wrap(self, module, name, key=None, split=None):
+        """Replace ``module.name`` by a timed call; ``split(args, kwargs)`` refines the key."""
+        inner = getattr(module, name)
+
+        def timed_call(*args, **kwargs):
+            k = (key or name) + (split(args, kwargs) if split else "")
+            t = time.thread_time()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                self.seconds[k] += time.thread_time() - t
+                self.calls[k] += 1
+
+        setattr(module, name, timed_call)
+
+
+def breakdown(window: float, step: float):
+    """The worker alone, its CPU per window by part, and a prediction's fixed and per-sample cost."""
+    import estimator.fit as fit_module
+    import estimator.gauss_newton as gn_module
+    import service.worker as worker_module
+    from estimator.predict import predict
+
+    print(f"machine: {machine()}")
+    sc = Scenario.from_dict(SCENARIO)
+    with tempfile.TemporaryDirectory() as d:
+        rec_path = Path(d) / "ten.mcap"
+        write_simulation(rec_path, sc, sc.run(seed=1))
+        rec = read_recording(str(rec_path))
+    frames = list(recording_frames(rec))
+    instruments = rec.instruments()
+    worker = WindowWorker(setup(EFFECTS, list(FIX), instruments=instruments), rec.vehicle(), window=window,
+                          step=step, instruments=instruments, max_backlog=10 ** 6, history=10 ** 6)
+    timers = Timers()
+    with_jacobian = lambda a, k: " with the Jacobian" if k.get("jacobian", True) else " without"  # noqa: E731
+    timers.wrap(fit_module, "predict", "fit's predictions", with_jacobian)
+    timers.wrap(fit_module, "slid", "slide (continuation, transient, change of variables)")
+    timers.wrap(fit_module, "coloured_information", "coloured-noise covariance")
+    timers.wrap(gn_module, "_decompose", "SVD of the Jacobian")
+    timers.wrap(fit_module, "gauss_newton", "Gauss-Newton")
+    timers.wrap(worker_module, "refit", "window fit (refit)")
+    timers.wrap(worker_module.WindowWorker, "_do", "worker")
+    worker.add_frames(frames)
+    worker.finish_input()
+    worker.start()
+    worker.wait_idle(3600)
+    worker.stop()
+    n = worker.stats()["fitted"]
+    sec = timers.seconds
+    preds = sum(v for k, v in sec.items() if k.startswith("fit's predictions"))
+    gn_own = sec["Gauss-Newton"] - preds - sec["SVD of the Jacobian"]
+    rows = [(k, sec[k], timers.calls[k]) for k in sorted(sec) if k.startswith("fit's predictions")]
+    rows += [("slide (continuation, transient, change of variables)",
+              sec["slide (continuation, transient, change of variables)"], None),
+             ("SVD of the Jacobian", sec["SVD of the Jacobian"], None),
+             ("Gauss-Newton's own steps and tests", gn_own, None),
+             ("coloured-noise covariance", sec["coloured-noise covariance"], None),
+             ("rest of the window fit (start, covariance, result)",
+              sec["window fit (refit)"] - sec["Gauss-Newton"] - sec["coloured-noise covariance"]
+              - sec["slide (continuation, transient, change of variables)"], None),
+             ("rest of the worker (window data, misfit, REST summary)",
+              sec["worker"] - sec["window fit (refit)"], None)]
+    total = sec["worker"]
+    print(f"worker alone: {n} windows of {window} s every {step * 1e3:.0f} ms, {total:.2f} s of CPU, "
+          f"{total / n * 1e3:.2f} ms a window ({sc.duration_s / total:.2f} s of flight per CPU second)")
+    for name, seconds, calls in rows:
+        extra = f"   ({calls / n:.2f} a window, {seconds / calls * 1e3:.2f} ms each)" if calls else ""
+        print(f"  {name:<58s} {seconds / n * 1e3:6.2f} ms a window{extra}")
+    # a prediction's cost before it touches a sample, and per sample (the fitted model, late windows)
+    last = worker.recent()[-1]
+    model, params = last.fit.model, last.fit.parameters
+    print("a prediction on the late windows' model (median of 30; fixed + per-sample cost):")
+    for jac in (False, True):
+        costs = []
+        for n_samples in (25, 100, 200, 400):
+            data = rec.flight_data(start=5.0, end=5.0 + n_samples / 1000.0 - 1e-9)
+            times = []
+            for _ in range(30):
+                t = time.perf_counter()
+                predict(model, params, data, jacobian=jac)
+                times.append(time.perf_counter() - t)
+            costs.append((data.n, float(np.median(times))))
+        ns, ts = np.array(costs).T
+        slope, fixed = np.polyfit(ns, ts, 1)
+        print(f"  {'with' if jac else 'without'} the Jacobian: "
+              + ", ".join(f"{int(k)} samples {v * 1e3:.2f} ms" for k, v in costs)
+              + f"; fit: {fixed * 1e3:.2f} ms + {slope * 1e6:.1f} us a sample")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--window", type=float, default=0.2)
     ap.add_argument("--step", type=float, default=0.02)
+    ap.add_argument("--breakdown", action="store_true",
+                    help="the worker alone: its CPU per window by part, and a prediction's cost")
     a = ap.parse_args()
-    main(a.window, a.step)
+    breakdown(a.window, a.step) if a.breakdown else main(a.window, a.step)

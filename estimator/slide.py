@@ -84,7 +84,8 @@ def slid(lin: Linearisation | None, model: Model, params: ParameterSet, data: Fl
     if np.max(np.abs(t_old[m:] - data.t[:shared])) > SAME_TIME:
         return None
     new = (data.V, data.qbar, data.p)
-    if any(not np.allclose(a[m:], b[:shared], rtol=1e-12, atol=0.0) for a, b in zip(lin.grid[1:], new)):
+    if any(not (np.array_equal(a[m:], b[:shared]) or np.allclose(a[m:], b[:shared], rtol=1e-12, atol=0.0))
+           for a, b in zip(lin.grid[1:], new)):   # equal as a rule: the same interpolation
         return None
 
     states = [names.index(n) for n in STATE_NAMES]
