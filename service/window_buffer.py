@@ -39,6 +39,8 @@ class Series:
         self._v = np.empty((capacity, width))
         self._lo = self._hi = 0
         self.received = self.rejected = self.restarts = 0
+        self._clears = 0
+        self._median = (None, None)   # (key, value) of median_interval
 
     # -- queries --------------------------------------------------------------
     def __len__(self) -> int:
@@ -68,12 +70,17 @@ class Series:
         return t[i:j].copy(), self.values[i:j].copy()
 
     def median_interval(self) -> float | None:
-        t = self.t[-64:]
-        return float(np.median(np.diff(t))) if t.size > 1 else None
+        """Median spacing of the newest 64 samples (s), or None; kept until the samples change."""
+        key = (self._clears, self._lo, self._hi)
+        if self._median[0] != key:
+            t = self.t[-64:]
+            self._median = (key, float(np.median(np.diff(t))) if t.size > 1 else None)
+        return self._median[1]
 
     # -- changes --------------------------------------------------------------
     def clear(self) -> None:
         self._lo = self._hi = 0
+        self._clears += 1
 
     def extend(self, t: np.ndarray, values: np.ndarray) -> bool:
         """Append samples; returns True if the series started over.

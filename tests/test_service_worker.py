@@ -51,6 +51,25 @@ def test_series_keeps_time_order_rejects_and_restarts():
     assert s.extend(np.array([0.5]), np.array([[0.0]])) and s.restarts == 1 and s.t.tolist() == [0.5]
 
 
+def test_series_median_interval_follows_the_newest_samples_through_growth_trims_and_restarts():
+    s = Series(1, restart_after=0.1, capacity=4)
+    assert s.median_interval() is None
+    s.extend(np.arange(10) * 0.01, np.zeros((10, 1)))                # grown past its capacity
+    assert s.median_interval() == pytest.approx(0.01)
+    s.extend(0.1 + np.arange(1, 101) * 0.002, np.zeros((100, 1)))   # the newest 64 only
+    assert s.median_interval() == pytest.approx(0.002)
+    s.trim_before(0.2)
+    assert len(s) == 51 and s.median_interval() == pytest.approx(0.002)
+    assert s.extend(np.array([0.0]), np.array([[0.0]])) and s.median_interval() is None    # started over
+    s.extend(np.array([0.005, 0.01]), np.zeros((2, 1)))
+    assert s.median_interval() == pytest.approx(0.005)
+    s = Series(1, restart_after=0.1)                   # started over into the same positions
+    s.extend(np.array([1.0, 1.01, 1.02]), np.zeros((3, 1)))
+    assert s.median_interval() == pytest.approx(0.01)
+    assert s.extend(np.array([0.0, 0.002, 0.004]), np.zeros((3, 1))) and len(s) == 3
+    assert s.median_interval() == pytest.approx(0.002)
+
+
 def fitted_worker(frames, **kw):
     """A worker that has fitted every window of ``frames`` and stopped."""
     w = make_worker(**kw)
