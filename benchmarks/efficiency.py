@@ -21,9 +21,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from _common import machine, table1_data  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
 
-from _common import machine, table1_data  # noqa: E402
 from estimator.predict import predict  # noqa: E402
 from estimator.results import FitResult  # noqa: E402
 from estimator.vehicle import FlightData  # noqa: E402

@@ -26,9 +26,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
 
-from _common import machine  # noqa: E402
 from estimator.scenario import Scenario  # noqa: E402
 from replay.recording import read_recording  # noqa: E402
 from replay.scenario_file import write_simulation  # noqa: E402

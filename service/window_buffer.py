@@ -39,8 +39,8 @@ class Series:
         self._v = np.empty((capacity, width))
         self._lo = self._hi = 0
         self.received = self.rejected = self.restarts = 0
-        self._clears = 0
-        self._median = (None, None)   # (key, value) of median_interval
+        self._version = 0             # counts the changes to the samples held
+        self._median = (None, None)   # (version, value) of median_interval
 
     # -- queries --------------------------------------------------------------
     def __len__(self) -> int:
@@ -71,16 +71,15 @@ class Series:
 
     def median_interval(self) -> float | None:
         """Median spacing of the newest 64 samples (s), or None; kept until the samples change."""
-        key = (self._clears, self._lo, self._hi)
-        if self._median[0] != key:
+        if self._median[0] != self._version:
             t = self.t[-64:]
-            self._median = (key, float(np.median(np.diff(t))) if t.size > 1 else None)
+            self._median = (self._version, float(np.median(np.diff(t))) if t.size > 1 else None)
         return self._median[1]
 
     # -- changes --------------------------------------------------------------
     def clear(self) -> None:
         self._lo = self._hi = 0
-        self._clears += 1
+        self._version += 1
 
     def extend(self, t: np.ndarray, values: np.ndarray) -> bool:
         """Append samples; returns True if the series started over.
@@ -120,9 +119,12 @@ class Series:
         i = int(np.searchsorted(self.t, t, side="left")) - keep
         if i > 0:
             self._lo += i
+            self._version += 1
 
     def _append(self, t: np.ndarray, values: np.ndarray) -> None:
         n = t.size
+        if n:
+            self._version += 1
         if self._hi + n > self._t.size:
             size = self._hi - self._lo
             cap = self._t.size

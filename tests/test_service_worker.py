@@ -63,6 +63,14 @@ def test_series_median_interval_follows_the_newest_samples_through_growth_trims_
     assert s.extend(np.array([0.0]), np.array([[0.0]])) and s.median_interval() is None    # started over
     s.extend(np.array([0.005, 0.01]), np.zeros((2, 1)))
     assert s.median_interval() == pytest.approx(0.005)
+    s = Series(1, restart_after=10.0, capacity=8)     # trimmed, then compacted into the same positions
+    s.extend(np.arange(6) * 0.01, np.zeros((6, 1)))
+    assert s.median_interval() == pytest.approx(0.01)
+    s.trim_before(0.025)
+    s.extend(0.05 + np.arange(1, 4) * 0.1, np.zeros((3, 1)))
+    assert len(s) == 6 and s.median_interval() == pytest.approx(0.1)
+    s.trim_before(0.35)
+    assert len(s) == 1 and s.median_interval() is None
     s = Series(1, restart_after=0.1)                   # started over into the same positions
     s.extend(np.array([1.0, 1.01, 1.02]), np.zeros((3, 1)))
     assert s.median_interval() == pytest.approx(0.01)
