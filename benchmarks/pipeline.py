@@ -94,26 +94,34 @@ def main(window: float, step: float):
 
 
 class Timers:
-    """CPU seconds of the calling thread inside some functions, and their calls."""
+    """CPU seconds of the calling thread inside some functions, and their calls.
+
+    While a ``mute`` function runs, the others do not count (its time is its own line).
+    """
 
     def __init__(self):
         self.seconds = defaultdict(float)
         self.calls = defaultdict(int)
+        self._muted = 0
 
-    def wrap(self, module, name, key=None, split=None):
-        """Replace ``module.name`` by a timed call; ``split(args, kwargs)`` refines the key."""
-        inner = getattr(module, name)
+    def wrap(self, owner, name, key=None, split=None, mute=False):
+        """Replace ``owner.name`` by a timed call; ``split(args, kwargs)`` refines the key."""
+        inner = getattr(owner, name)
 
         def timed_call(*args, **kwargs):
+            counted = not self._muted
             k = (key or name) + (split(args, kwargs) if split else "")
+            self._muted += mute
             t = time.thread_time()
             try:
                 return inner(*args, **kwargs)
             finally:
-                self.seconds[k] += time.thread_time() - t
-                self.calls[k] += 1
+                if counted:
+                    self.seconds[k] += time.thread_time() - t
+                    self.calls[k] += 1
+                self._muted -= mute
 
-        setattr(module, name, timed_call)
+        setattr(owner, name, timed_call)
 
 
 def breakdown(window: float, step: float):
@@ -141,7 +149,9 @@ def breakdown(window: float, step: float):
     timers.wrap(gn_module, "_decompose", "SVD of the Jacobian")
     timers.wrap(fit_module, "gauss_newton", "Gauss-Newton")
     timers.wrap(worker_module, "refit", "window fit (refit)")
-    timers.wrap(worker_module.WindowWorker, "_do", "worker")
+    timers.wrap(worker_module, "fit", "cold fits (first window, fallbacks)", mute=True)
+    timers.wrap(WindowWorker, "_do", "worker")
+    timers.wrap(WindowWorker, "_take_job", "window data")
     worker.add_frames(frames)
     worker.finish_input()
     worker.start()
@@ -149,24 +159,27 @@ def breakdown(window: float, step: float):
     worker.stop()
     n = worker.stats()["fitted"]
     sec = timers.seconds
+    slide = "slide (continuation, transient, change of variables)"
+    cold = "cold fits (first window, fallbacks)"
     preds = sum(v for k, v in sec.items() if k.startswith("fit's predictions"))
-    gn_own = sec["Gauss-Newton"] - preds - sec["SVD of the Jacobian"]
     rows = [(k, sec[k], timers.calls[k]) for k in sorted(sec) if k.startswith("fit's predictions")]
-    rows += [("slide (continuation, transient, change of variables)",
-              sec["slide (continuation, transient, change of variables)"], None),
+    rows += [(slide, sec[slide], None),
              ("SVD of the Jacobian", sec["SVD of the Jacobian"], None),
-             ("Gauss-Newton's own steps and tests", gn_own, None),
+             ("Gauss-Newton's own steps and tests", sec["Gauss-Newton"] - preds - sec["SVD of the Jacobian"], None),
              ("coloured-noise covariance", sec["coloured-noise covariance"], None),
              ("rest of the window fit (start, covariance, result)",
-              sec["window fit (refit)"] - sec["Gauss-Newton"] - sec["coloured-noise covariance"]
-              - sec["slide (continuation, transient, change of variables)"], None),
-             ("rest of the worker (window data, misfit, REST summary)",
-              sec["worker"] - sec["window fit (refit)"], None)]
-    total = sec["worker"]
+              sec["window fit (refit)"] - sec["Gauss-Newton"] - sec["coloured-noise covariance"] - sec[slide], None),
+             (cold, sec[cold], timers.calls[cold]),
+             ("window data (copied out, conditions interpolated)", sec["window data"], None),
+             ("rest of the worker (misfit, result, REST summary)",
+              sec["worker"] - sec["window fit (refit)"] - sec[cold], None)]
+    total = sec["worker"] + sec["window data"]
     print(f"worker alone: {n} windows of {window} s every {step * 1e3:.0f} ms, {total:.2f} s of CPU, "
           f"{total / n * 1e3:.2f} ms a window ({sc.duration_s / total:.2f} s of flight per CPU second)")
+    print("  (the lines below are timers and their differences: they add up to the total by construction)")
     for name, seconds, calls in rows:
-        extra = f"   ({calls / n:.2f} a window, {seconds / calls * 1e3:.2f} ms each)" if calls else ""
+        share = f"{calls / n:.2f} a window" if calls >= 0.1 * n else f"{calls} in all"
+        extra = f"   ({share}, {seconds / calls * 1e3:.2f} ms each)" if calls else ""
         print(f"  {name:<58s} {seconds / n * 1e3:6.2f} ms a window{extra}")
     # a prediction's cost before it touches a sample, and per sample (the fitted model, late windows)
     last = worker.recent()[-1]

@@ -5,8 +5,8 @@ previous solution, a fraction of a sigma (or a few sigmas) from its own; the
 data guesses of a cold start are usually within reach too.  There one
 Gauss-Newton step per model evaluation converges in two (warm) to six
 (cold) evaluations, and the test that ends it is statistical: the next step
-is below ``STEP_TOL`` of every parameter's sigma, so taking it would change
-nothing a covariance can see.  After a short step the test is first made with
+is below ``STEP_TOL`` of every parameter's sigma (the caller may ask for
+another fraction), so taking it would change nothing a covariance can see.  After a short step the test is first made with
 the Jacobian already at hand (see :func:`gauss_newton`), so a warm fit often
 needs only one Jacobian.  ``scipy.optimize.least_squares`` spends about
 0.25 ms of Python per iteration and ends on relative changes of the cost; here
@@ -30,8 +30,9 @@ STEP_TOL = 0.01
 BEND_TOL = 0.01
 """A Jacobian whose relative change (its bend) over the chord steps exceeds this is
 evaluated afresh before the end, whatever the step test: the covariance, and a chord step's
-fixed point, are off by about the bend (times a sigma).  It is ``STEP_TOL`` of the
-batch fits; a looser step test (the sliding windows') leaves it as it is."""
+fixed point, are off by about the bend (times a sigma).  It equals ``STEP_TOL`` of the
+batch fits; a looser step test (the sliding windows') leaves it as it is.  (A Jacobian
+handed in for the start point itself is taken as it is: its bend is not measured.)"""
 
 CHORD = 5.0
 """Within this many sigmas of where it was evaluated a Jacobian serves for further steps

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import service.worker as worker_module
-from estimator.gauss_newton import STEP_TOL
+from estimator.gauss_newton import BEND_TOL, STEP_TOL
 from helpers import ROCKET
 from replay.frames import FlightFrame, ImuFrame
 from replay.serial_out import recording_frames
@@ -126,8 +126,8 @@ def test_overlapping_windows_slide_on_without_a_jacobian_of_their_own_to_the_win
     monkeypatch.setattr(fit_module, "slid", lambda *a, **k: None)
     for prev, r in zip(recent[-3:-1], recent[-2:]):          # the window's own Jacobian: the same
         alone = fit_module.refit(prev.fit, r.data, tol=worker_module.SLIDING_TOL)
-        # each stops within its step test of the solution: the worker's and the batch fits'
-        bound = worker_module.SLIDING_STEP_TOL + STEP_TOL
+        # each ends within about its step test and the bend test of the solution
+        bound = (worker_module.SLIDING_STEP_TOL + BEND_TOL) + (STEP_TOL + BEND_TOL)
         for n in r.fit.free_names:
             assert abs(r.fit.value(n) - alone.value(n)) <= bound * alone.sigma(n), n
 

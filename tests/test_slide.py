@@ -7,7 +7,7 @@ import pytest
 
 import estimator.fit as fit_module
 from estimator.fit import fit, parameters_for, refit
-from estimator.gauss_newton import STEP_TOL
+from estimator.gauss_newton import BEND_TOL, STEP_TOL
 from estimator.model import Model
 from estimator.predict import predict
 from estimator.results import Linearisation
@@ -128,6 +128,8 @@ def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_
         return FlightData(data.t[s], data.y[s], data.V[s], data.qbar[s], data.p[s], data.vehicle)
 
     chain = [fit(model, win(0), params)]
+    # each ends within about its step test and the bend test of the solution
+    bound = (SLIDING_STEP_TOL + BEND_TOL) + (STEP_TOL + BEND_TOL)
     tight_jacobians = loose_jacobians = 0
     for k in range(1, 21):
         tight = refit(chain[-1], win(k))
@@ -136,7 +138,7 @@ def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_
         tight_jacobians += tight.iterations
         loose_jacobians += loose.iterations
         for n in tight.free_names:
-            assert abs(loose.value(n) - tight.value(n)) <= (SLIDING_STEP_TOL + STEP_TOL) * tight.sigma(n), (k, n)
+            assert abs(loose.value(n) - tight.value(n)) <= bound * tight.sigma(n), (k, n)
             assert loose.sigma(n) == pytest.approx(tight.sigma(n), rel=0.02), (k, n)
         chain.append(loose)
     assert loose_jacobians <= 0.75 * tight_jacobians, (loose_jacobians, tight_jacobians)
