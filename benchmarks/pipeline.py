@@ -178,8 +178,10 @@ def breakdown(window: float, step: float):
           f"{total / n * 1e3:.2f} ms a window ({sc.duration_s / total:.2f} s of flight per CPU second)")
     print("  (the lines below are timers and their differences: they add up to the total by construction)")
     for name, seconds, calls in rows:
-        share = f"{calls / n:.2f} a window" if calls >= 0.1 * n else f"{calls} in all"
-        extra = f"   ({share}, {seconds / calls * 1e3:.2f} ms each)" if calls else ""
+        extra = ""
+        if calls:
+            share = f"{calls / n:.2f} a window" if calls >= 0.1 * n else f"{calls} in all"
+            extra = f"   ({share}, {seconds / calls * 1e3:.2f} ms each)"
         print(f"  {name:<58s} {seconds / n * 1e3:6.2f} ms a window{extra}")
     # a prediction's cost before it touches a sample, and per sample (the fitted model, late windows)
     last = worker.recent()[-1]
