@@ -6,9 +6,9 @@ data guesses of a cold start are usually within reach too.  There one
 Gauss-Newton step per model evaluation converges in two (warm) to six
 (cold) evaluations, and the test that ends it is statistical: the next step
 is below ``STEP_TOL`` of every parameter's sigma (the caller may ask for
-another fraction), so taking it would change nothing a covariance can see.  After a short step the test is first made with
-the Jacobian already at hand (see :func:`gauss_newton`), so a warm fit often
-needs only one Jacobian.  ``scipy.optimize.least_squares`` spends about
+another fraction), so taking it would change nothing a covariance can see.
+After a short step the test is first made with the Jacobian already at hand
+(see :func:`gauss_newton`), so a warm fit often needs only one Jacobian.  ``scipy.optimize.least_squares`` spends about
 0.25 ms of Python per iteration and ends on relative changes of the cost; here
 an iteration costs one small SVD.
 

@@ -130,10 +130,10 @@ SLIDING_STEP_TOL = 0.05
 
 The batch fits stop at ``estimator.gauss_newton.STEP_TOL`` (0.01).  A window's
 estimate moves by 0.3-0.6 of a sigma from one window to the next (median on
-the pipeline benchmark's flight), and an iteration error of 0.05 sigma adds
-at most 0.25 % to the variance; the test's last Jacobian step is spared in
-most windows late in a flight, where the Jacobian bends (the test of the
-Jacobian's bend stays as tight)."""
+the pipeline benchmark's flight), and an iteration error of 0.05-0.06 sigma
+(the bend test's share added) adds at most 0.4 % to the variance.  The test's
+last Jacobian step is spared in most windows late in a flight, where the
+Jacobian bends (the test of the Jacobian's bend stays as tight)."""
 
 
 def misfit(result: FitResult, floor: np.ndarray) -> float:
