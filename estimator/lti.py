@@ -99,10 +99,7 @@ def predict_constant(model, pset, data, theta, jacobian):
     S = np.empty((N, nz, P))
     S[:, :, other] = X[:, nz:, 0].reshape(N, Q, nz).transpose(0, 2, 1)
     S[:, :, states] = X[:, :nz, 1:]
-    Y = np.kron(np.eye(1 + Q), C) @ X                         # C applied to every block
-    y = Y[:, :4, 0]
-    jac = np.empty((N, 4, P))
-    jac[:, :, other] = Y[:, 4:, 0].reshape(N, Q, 4).transpose(0, 2, 1)
-    jac[:, :, states] = Y[:, :4, 1:]
+    y = z @ C.T
+    jac = C @ S                                               # (N, 4, P)
     jac[:, :, other] += system.dC_times(z, np.zeros(N, dtype=int))   # (N, 4, Q)
     return y, jac, z, S
