@@ -163,12 +163,13 @@ def breakdown(window: float, step: float):
     cold = "cold fits (first window, fallbacks)"
     preds = sum(v for k, v in sec.items() if k.startswith("fit's predictions"))
     rows = [(k, sec[k], timers.calls[k]) for k in sorted(sec) if k.startswith("fit's predictions")]
+    svd, colour = sec["SVD of the Jacobian"], sec["coloured-noise covariance"]
     rows += [(slide, sec[slide], None),
-             ("SVD of the Jacobian", sec["SVD of the Jacobian"], None),
-             ("Gauss-Newton's own steps and tests", sec["Gauss-Newton"] - preds - sec["SVD of the Jacobian"], None),
-             ("coloured-noise covariance", sec["coloured-noise covariance"], None),
+             ("SVD of the Jacobian", svd, None),
+             ("Gauss-Newton's own steps and tests", sec["Gauss-Newton"] - preds - svd, None),
+             ("coloured-noise covariance", colour, None),
              ("rest of the window fit (start, covariance, result)",
-              sec["window fit (refit)"] - sec["Gauss-Newton"] - sec["coloured-noise covariance"] - sec[slide], None),
+              sec["window fit (refit)"] - sec["Gauss-Newton"] - colour - sec[slide], None),
              (cold, sec[cold], timers.calls[cold]),
              ("window data (copied out, conditions interpolated)", sec["window data"], None),
              ("rest of the worker (misfit, result, REST summary)",
