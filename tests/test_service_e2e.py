@@ -162,19 +162,25 @@ def test_an_effect_added_over_rest_changes_later_windows_and_their_residuals_fal
     settings = Settings(serial=line.path, vehicle=ROCKET, effects=(), max_backlog=100)
     try:
         with serving(settings) as client:
-            write_all(line, stream_bytes(rec))
-            wait_for(lambda: get(client, "/ingest").json()["windows"]["fitted"] >= 1, what="a first window")
+            # the first second only: windows at 0 and 0.25 s are complete, the one at 0.5 s waits for 1.0 s.
+            # The rest is sent after the change, so which windows see it does not depend on the worker's speed.
+            frames = list(recording_frames(rec))
+            first = sum(f.t_us < 1_000_000 for f in frames)
+            write_all(line, b"".join(map(frame_bytes, frames[:first])))
+            windows_done(client, expected=2)
             r = client.post("/model/effects", json={"effect": "gyro_bias"})
             assert r.status_code == 200, r.text
             assert r.json()["effects"] == ["gyro_bias"] and r.json()["version"] == 1
             assert {"gyro_bias_q", "gyro_bias_r"} <= set(r.json()["free"])
-            windows_done(client, expected=8)
+            write_all(line, b"".join(map(frame_bytes, frames[first:])))
+            windows_done(client, expected=8)       # samples to 2.499 s: windows at 0 .. 1.75 s
             windows = get(client, "/coefficients").json()["windows"]
     finally:
         line.close()
     before = [w for w in windows if w["model_version"] == 0]
     after = [w for w in windows if w["model_version"] == 1]
-    assert before and len(after) >= 3, [(w["window"], w["model_version"]) for w in windows]
+    assert [w["window"] for w in before] == [0, 1] and [w["window"] for w in after] == list(range(2, 8)), \
+        [(w["window"], w["model_version"]) for w in windows]
     assert all(w["effects"] == [] for w in before) and all(w["effects"] == ["gyro_bias"] for w in after)
     assert [w["window"] for w in windows] == sorted(w["window"] for w in windows)
     for w in before:
