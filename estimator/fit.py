@@ -23,7 +23,7 @@ from .errors import FitError, ParameterError, SpinfitError
 from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton
 from .model import Model
 from .parameters import Entry, ParameterSet
-from .predict import predict
+from .predict import Reuse, predict
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
 from .slide import slid
@@ -262,6 +262,7 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}
     last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
     made = {True: 0, False: 0}    # predictions computed, with and without the Jacobian
+    reuse = Reuse()               # a Jacobian at a point whose outputs are known: their work is done
 
     def evaluate(v, jacobian=True):
         """Model at ``v``; the Jacobian only when asked (trial steps need none).
@@ -279,13 +280,14 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
         if jacobian:
             while len(full) >= 2:   # keep the newest two: a rejected last trial leaves the solution
                 full.pop(next(iter(full)))
-            full[key] = predict(model, params, data, v, jacobian=True, guess=last.get("states"))
+            full[key] = predict(model, params, data, v, jacobian=True, guess=last.get("states"), reuse=reuse)
             made[True] += 1
             last["states"] = full[key].states
             return full[key]
         if key not in outputs:
             outputs.clear()
-            outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"))
+            outputs[key] = predict(model, params, data, v, jacobian=False, guess=last.get("states"),
+                                   reuse=reuse)
             made[False] += 1
         return outputs[key]
 

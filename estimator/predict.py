@@ -47,12 +47,46 @@ class Prediction:
     sensitivities: np.ndarray | None = None
 
 
+@dataclass(frozen=True)
+class _Propagation:
+    """What a prediction without the Jacobian computed that one with it at the same
+    point computes again: the maps' values, the transitions and the state history."""
+
+    theta: np.ndarray
+    t: np.ndarray
+    value: tuple
+    rho: np.ndarray
+    Phi: np.ndarray
+    chunks: object
+    z: np.ndarray
 
 
+class Reuse:
+    """The last propagation without the Jacobian, for one with it at the same point.
+
+    A fit often evaluates the outputs at a trial point, then finds that it needs
+    the Jacobian there too (a chord step whose Jacobian bends): the values'
+    part of that work (the maps at every sample, the transitions, the state
+    history) is the same (to rounding: the Jacobian's own pass computes the
+    values in complex arithmetic).  One ``Reuse`` serves the predictions
+    of one fit (one model, parameter set and data); it holds the newest
+    propagation only.
+    """
+
+    def __init__(self):
+        self.last: _Propagation | None = None
+
+    def matching(self, theta: np.ndarray, data: FlightData) -> _Propagation | None:
+        """The propagation kept for ``theta`` on ``data``'s grid, if it is the last one."""
+        last = self.last
+        if last is None or last.t is not data.t or not np.array_equal(last.theta, theta):
+            return None
+        return last
 
 
 def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
-            jacobian: bool = True, guess: np.ndarray | None = None) -> Prediction:
+            jacobian: bool = True, guess: np.ndarray | None = None,
+            reuse: Reuse | None = None) -> Prediction:
     """Outputs (and sensitivities) of ``model`` with free values ``theta``.
 
     Parameters
@@ -69,6 +103,12 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
     guess : ndarray (N, nz), optional
         A nearby state history (``Prediction.states``) to start the
         nonlinear path's iterations from; ignored by linear models.
+    reuse : Reuse, optional
+        Keeps the propagation of a prediction without the Jacobian, and
+        hands it to one with it at the same ``theta`` (linear models in
+        varying conditions); that one's outputs are then those of the
+        prediction without the Jacobian, where its own would differ in the
+        last bits.
     """
     theta = pset.vector() if theta is None else np.asarray(theta, dtype=float)
     if not model.linear:
@@ -77,7 +117,7 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
     if lti.applies(model, data):
         y, jac, z, S = lti.predict_constant(model, pset, data, theta, jacobian)
         return Prediction(y, jac, pset.free_names, z, S)
-    return _predict_linear(model, pset, data, theta, jacobian)[0]
+    return _predict_linear(model, pset, data, theta, jacobian, reuse=reuse)[0]
 
 
 def delayed_states(model, system, vals, M, rho, z, S, other, Q, t):
@@ -214,9 +254,10 @@ def _interpolated(d: np.ndarray, j: np.ndarray, w: np.ndarray) -> np.ndarray:
     return d[j] * (1.0 - w) + d[j + 1] * w
 
 
-def _maps(model, data, vals, Q, x_ref, h):
+def _maps(model, data, vals, Q, x_ref, h, value=None):
     """The system's maps: interval means and samples as ``(value, tangent)`` pairs,
     the first sample's complex-step maps, and the knots of the sensitivity forcing.
+    ``value``: the maps' values at every sample, known already (split, no tangents).
 
     The values are exact at every sample.  Without a linearisation point the
     tangents (they enter the Jacobian only) are evaluated at the samples
@@ -241,7 +282,8 @@ def _maps(model, data, vals, Q, x_ref, h):
     if x_ref is not None or Q == 0 or N <= FEW_SAMPLES:
         eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
         return every_sample(affine_maps(model, vals, ctx, None if x_ref is None else x_ref[None], eps))
-    value = split_maps(affine_maps(model, value_direction(vals), ctx), 0)
+    if value is None:
+        value = split_maps(affine_maps(model, value_direction(vals), ctx), 0)
     # knots where a row of [A b; H h] h (vehicle, instrument inputs, direct outputs) changes
     (A, _), (b, _), (H, _), (hh, _) = (_mean(p) for p in value)
     rows = np.concatenate((np.concatenate((A, b[:, :, None]), axis=2),
@@ -306,13 +348,14 @@ def sensitivity_forcing(system, F, h, z, other, s, knots=None) -> np.ndarray:
     return out.reshape(K, Q, nz).transpose(0, 2, 1)
 
 
-def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None):
+def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None, reuse=None):
     """The exact propagation; with ``x_ref`` (N, 4) the model is linearised about it.
 
     ``start`` ``(z0, S0)``: the augmented state (nz,) at the first sample and its
     sensitivity (nz, P) (``None`` without the Jacobian), instead of the
     instruments' steady state at the initial state ``theta`` names (a
     continuation of an earlier propagation, :mod:`estimator.slide`).
+    ``reuse``: a :class:`Reuse` (neither ``x_ref`` nor ``start``).
 
     Returns the prediction and the augmented state history ``z`` (N, nz).
     """
@@ -325,7 +368,11 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None):
     cols = other if jacobian else np.array([], dtype=int)
     Q = len(cols)
     vals = directional_values(pset, theta, cols)
-    mid, sample, maps0, knots = _maps(model, data, vals, Q, x_ref, h)
+    # only the knots' path (varying conditions, many samples) takes the values apart from the tangents
+    reusable = (reuse is not None and x_ref is None and start is None and not data.constant_conditions
+                and data.n > FEW_SAMPLES)
+    kept = reuse.matching(theta, data) if reusable and jacobian else None
+    mid, sample, maps0, knots = _maps(model, data, vals, Q, x_ref, h, None if kept is None else kept.value)
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
     if start is None:   # first sample: instruments in steady state; Z0 is affine in the state
@@ -336,11 +383,17 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None):
 
     M = system.M
     F = M * h[:, None, None]
-    rho = spectral_bound(model, layout, vals, M)
-    s = propagate.substeps(rho * h)
-    Phi = propagate.expm_batch(F, s)
-    chunks = propagate.chunks_for(Phi)
-    z = propagate.recur(Phi, z0, chunks)
+    if kept is None:
+        rho = spectral_bound(model, layout, vals, M)
+        s = propagate.substeps(rho * h)
+        Phi = propagate.expm_batch(F, s)
+        chunks = propagate.chunks_for(Phi)
+        z = propagate.recur(Phi, z0, chunks)
+        if reusable and not jacobian:
+            reuse.last = _Propagation(np.array(theta, dtype=float), data.t, sample, rho, Phi, chunks, z)
+    else:
+        rho, Phi, chunks, z = kept.rho, kept.Phi, kept.chunks, kept.z
+        s = propagate.substeps(rho * h)
 
     S = None
     if jacobian:

@@ -190,3 +190,34 @@ def test_tangents_interpolated_between_knots_give_the_every_sample_jacobian(monk
     scale = np.abs(every.jac).max(axis=(0, 1))
     err = (np.abs(knots.jac - every.jac).max(axis=(0, 1)) / scale).max()
     assert 0 < err < 1e-5, err
+
+
+def test_a_jacobian_at_a_point_whose_outputs_are_kept_reuses_their_propagation(monkeypatch):
+    # a fit's chord step evaluates the outputs at a point, then the Jacobian there: the
+    # values' part (maps at every sample, transitions, state history) is done once
+    from estimator import propagate
+    from estimator.predict import Reuse
+    effects = ("trim", "gyro_dynamics", "accel_dynamics")
+    values = {k: v for e in effects for k, v in TRUE_VALUES[e].items()}
+    data, _, true = simulated(effects, values, duration=0.2)
+    model = Model(effects)
+    ps = at_truth(model, true)
+    theta = ps.vector()
+    alone = predict(model, ps, data, theta)
+    exponentials = []
+    real = propagate.expm_batch
+    monkeypatch.setattr(propagate, "expm_batch", lambda F, s: exponentials.append(F.shape[0]) or real(F, s))
+    reuse = Reuse()
+    outputs = predict(model, ps, data, theta, jacobian=False, reuse=reuse)
+    assert exponentials == [data.n - 1]
+    both = predict(model, ps, data, theta, reuse=reuse)
+    assert exponentials == [data.n - 1]                # no transitions computed again
+    assert np.array_equal(both.y, outputs.y) and np.array_equal(both.states, outputs.states)
+    scale = np.abs(alone.jac).max(axis=(0, 1))
+    assert (np.abs(both.jac - alone.jac).max(axis=(0, 1)) / scale).max() <= 1e-13
+    assert np.abs(both.y - alone.y).max() <= 1e-13 * np.abs(alone.y).max()
+    # elsewhere, or on other data, nothing is reused
+    predict(model, ps, data, theta * (1 + 1e-6), reuse=reuse)
+    shorter = type(data)(data.t[:-1], data.y[:-1], data.V[:-1], data.qbar[:-1], data.p[:-1], data.vehicle)
+    predict(model, ps, shorter, theta, reuse=reuse)
+    assert exponentials == [data.n - 1, data.n - 1, data.n - 2]

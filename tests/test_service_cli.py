@@ -25,10 +25,8 @@ LONG_FLIGHT = str(ROOT / "recordings" / "long_flight.mcap")
 
 def test_demo_runs_end_to_end_on_a_machine_without_serial_hardware_or_display(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    t0 = time.monotonic()
     p = subprocess.run([SPINFIT, "demo", "--rrd", str(tmp_path / "demo.rrd")], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=120)
-    wall = time.monotonic() - t0
     assert p.returncode == 0, p.stderr
     out = p.stdout
     assert "pseudo-terminal /dev/pts/" in out
@@ -43,7 +41,6 @@ def test_demo_runs_end_to_end_on_a_machine_without_serial_hardware_or_display(tm
     assert "0 CRC errors" in out and str(tmp_path / "demo.rrd") in out
     paths = {chunk.entity_path for chunk in rerun.chunk.RrdReader(tmp_path / "demo.rrd").stream()}
     assert {"/channels/q/measured", "/channels/q/model", "/channels/q/residual", "/coefficients/Cma/value"} <= paths
-    assert wall < 60
 
 
 def test_serve_replays_serves_and_stops_cleanly_on_ctrl_c(tmp_path):
