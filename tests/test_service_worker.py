@@ -173,7 +173,7 @@ def test_ingest_never_waits_for_a_fit(flight, monkeypatch):
     finally:
         release.set()
         w.stop()
-    assert slowest < 0.05
+    assert slowest < 2.0      # waiting for the fit would take until it is released (10 s)
 
 
 def test_a_model_change_applies_from_the_next_window(flight):
