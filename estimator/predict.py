@@ -50,14 +50,31 @@ class Prediction:
 @dataclass(frozen=True)
 class _Propagation:
     """What a prediction without the Jacobian computed that one with it at the same
-    point computes again: the maps' values, the transitions and the state history."""
+    point would compute again.
 
+    Attributes
+    ----------
+    model, pset, data, theta
+        Where it was computed (matched by identity, ``theta`` by value).
+    value : tuple
+        The maps' values at every sample, split (:func:`estimator.linear.split_maps`).
+    rho : ndarray (K,)
+        Spectral bounds of the intervals' systems.
+    Phi : ndarray (K, nz, nz)
+        The transitions.
+    chunks : propagate.Chunks or None
+    z : ndarray (N, nz)
+        The augmented state history.
+    """
+
+    model: Model
+    pset: ParameterSet
+    data: FlightData
     theta: np.ndarray
-    t: np.ndarray
     value: tuple
     rho: np.ndarray
     Phi: np.ndarray
-    chunks: object
+    chunks: propagate.Chunks | None
     z: np.ndarray
 
 
@@ -67,19 +84,35 @@ class Reuse:
     A fit often evaluates the outputs at a trial point, then finds that it needs
     the Jacobian there too (a chord step whose Jacobian bends): the values'
     part of that work (the maps at every sample, the transitions, the state
-    history) is the same (to rounding: the Jacobian's own pass computes the
-    values in complex arithmetic).  One ``Reuse`` serves the predictions
-    of one fit (one model, parameter set and data); it holds the newest
-    propagation only.
+    history) is the same.  One ``Reuse`` serves the predictions of one fit;
+    it holds the newest propagation only.
     """
 
     def __init__(self):
-        self.last: _Propagation | None = None
+        self._last: _Propagation | None = None
 
-    def matching(self, theta: np.ndarray, data: FlightData) -> _Propagation | None:
-        """The propagation kept for ``theta`` on ``data``'s grid, if it is the last one."""
-        last = self.last
-        if last is None or last.t is not data.t or not np.array_equal(last.theta, theta):
+    def keep(self, propagation: _Propagation) -> None:
+        """Hold ``propagation`` in place of the one before."""
+        self._last = propagation
+
+    def matching(self, model: Model, pset: ParameterSet, data: FlightData,
+                 theta: np.ndarray) -> _Propagation | None:
+        """The propagation kept, if it was computed at ``theta`` for these objects.
+
+        Parameters
+        ----------
+        model, pset, data
+            The same objects (identity) as the kept propagation's.
+        theta : ndarray
+            Equal to the kept propagation's, element by element.
+
+        Returns
+        -------
+        _Propagation or None
+        """
+        last = self._last
+        if (last is None or last.model is not model or last.pset is not pset or last.data is not data
+                or not np.array_equal(last.theta, theta)):
             return None
         return last
 
@@ -106,9 +139,7 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
     reuse : Reuse, optional
         Keeps the propagation of a prediction without the Jacobian, and
         hands it to one with it at the same ``theta`` (linear models in
-        varying conditions); that one's outputs are then those of the
-        prediction without the Jacobian, where its own would differ in the
-        last bits.
+        varying conditions); the results are the same to rounding.
     """
     theta = pset.vector() if theta is None else np.asarray(theta, dtype=float)
     if not model.linear:
@@ -371,7 +402,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None, 
     # only the knots' path (varying conditions, many samples) takes the values apart from the tangents
     reusable = (reuse is not None and x_ref is None and start is None and not data.constant_conditions
                 and data.n > FEW_SAMPLES)
-    kept = reuse.matching(theta, data) if reusable and jacobian else None
+    kept = reuse.matching(model, pset, data, theta) if reusable and jacobian else None
     mid, sample, maps0, knots = _maps(model, data, vals, Q, x_ref, h, None if kept is None else kept.value)
     system = LinearSystem(model, layout, vals, mid, sample, Q)
 
@@ -383,17 +414,16 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None, 
 
     M = system.M
     F = M * h[:, None, None]
+    rho = spectral_bound(model, layout, vals, M) if kept is None else kept.rho
+    s = propagate.substeps(rho * h)
     if kept is None:
-        rho = spectral_bound(model, layout, vals, M)
-        s = propagate.substeps(rho * h)
         Phi = propagate.expm_batch(F, s)
         chunks = propagate.chunks_for(Phi)
         z = propagate.recur(Phi, z0, chunks)
         if reusable and not jacobian:
-            reuse.last = _Propagation(np.array(theta, dtype=float), data.t, sample, rho, Phi, chunks, z)
+            reuse.keep(_Propagation(model, pset, data, np.array(theta, dtype=float), sample, rho, Phi, chunks, z))
     else:
-        rho, Phi, chunks, z = kept.rho, kept.Phi, kept.chunks, kept.z
-        s = propagate.substeps(rho * h)
+        Phi, chunks, z = kept.Phi, kept.chunks, kept.z
 
     S = None
     if jacobian:

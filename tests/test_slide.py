@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 import estimator.fit as fit_module
+from estimator import propagate
 from estimator.fit import fit, parameters_for, refit
 from estimator.gauss_newton import BEND_TOL, STEP_TOL
 from estimator.model import Model
-from estimator.predict import predict
+from estimator.predict import Reuse, predict
 from estimator.results import Linearisation
 from estimator.slide import slid
 from estimator.vehicle import FlightData
@@ -112,10 +113,11 @@ def test_sliding_windows_refit_without_a_jacobian_of_their_own_and_agree_with_fi
                                    atol=1e-10)
 
 
-def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_no_estimate_beyond_it():
-    # motion near the noise (the state at 2 % of the usual start): Cmq and the gyro barely
-    # identified, the Jacobian bends within a sigma, and the tight test's last step takes a
-    # second Jacobian in most windows
+@pytest.fixture(scope="module")
+def near_noise():
+    """Motion near the noise (the state at 2 % of the usual start): Cmq and the gyro barely
+    identified, the Jacobian bends within a sigma, as late in a flight.  Returns the model,
+    its parameters at the truth and the 0.2 s windows every 20 samples (``win(k)``)."""
     effects = ("trim", "gyro_dynamics")
     data, _, true = simulated(effects, {"Cm0": 0.002, "Cn0": -0.0015, "gyro_wn": 150.0, "gyro_zeta": 0.6},
                               duration=0.6, noise=NOISE, seed=2, x0=tuple(0.02 * np.array(X0)),
@@ -126,7 +128,12 @@ def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_
     def win(k):
         s = slice(k * STEP, k * STEP + 200)
         return FlightData(data.t[s], data.y[s], data.V[s], data.qbar[s], data.p[s], data.vehicle)
+    return model, params, win
 
+
+def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_no_estimate_beyond_it(near_noise):
+    # the tight test's last step takes a second Jacobian in most windows
+    model, params, win = near_noise
     chain = [fit(model, win(0), params)]
     # each ends within about its step test and the bend test of the solution
     bound = (SLIDING_STEP_TOL + BEND_TOL) + (STEP_TOL + BEND_TOL)
@@ -142,6 +149,33 @@ def test_a_looser_step_test_spares_jacobians_where_the_jacobian_bends_and_moves_
             assert loose.sigma(n) == pytest.approx(tight.sigma(n), rel=0.02), (k, n)
         chain.append(loose)
     assert loose_jacobians <= 0.75 * tight_jacobians, (loose_jacobians, tight_jacobians)
+
+
+def test_a_jacobian_where_the_residuals_were_just_computed_reuses_their_propagation(near_noise, monkeypatch):
+    # after a refused chord the window's Jacobian is taken where its last step ended, whose
+    # residuals were computed: the fits take the same path, to rounding, with fewer exponentials
+    model, params, win = near_noise
+    first = fit(model, win(0), params)
+    exponentials = []
+    real = propagate.expm_batch
+    monkeypatch.setattr(propagate, "expm_batch", lambda F, s: exponentials.append(1) or real(F, s))
+
+    def chain(reuse):
+        monkeypatch.setattr(fit_module, "Reuse", reuse)
+        exponentials.clear()
+        out = [first]
+        for k in range(1, 11):
+            out.append(refit(out[-1], win(k), step_tol=SLIDING_STEP_TOL))
+        return out[1:], len(exponentials)
+
+    on, with_reuse = chain(Reuse)
+    off, without = chain(lambda: None)
+    assert [(r.iterations, r.evaluations) for r in on] == [(r.iterations, r.evaluations) for r in off]
+    for a, b in zip(on, off):
+        for n in a.free_names:
+            assert abs(a.value(n) - b.value(n)) <= 1e-9 * b.sigma(n), n
+            assert a.sigma(n) == pytest.approx(b.sigma(n), rel=1e-9), n
+    assert with_reuse < without, (with_reuse, without)
 
 
 def test_windows_do_not_slide_where_the_shift_would_not_hold(flight):
