@@ -23,7 +23,8 @@ from .errors import FitError, ParameterError, SpinfitError
 from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton
 from .model import Model
 from .parameters import Entry, ParameterSet
-from .predict import Reuse, predict
+from .predict import predict
+from .reuse import Reuse
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
 from .slide import slid

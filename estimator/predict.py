@@ -21,7 +21,9 @@ from .linear import (H_STEP, Layout, LinearSystem, affine_maps, directional_valu
                      split_maps, value_direction, x0_of)
 from .model import Model
 from .parameters import ParameterSet
+from .reuse import Propagation, Reuse
 from .vehicle import GROUPS, FlightData
+
 
 @dataclass(frozen=True)
 class Prediction:
@@ -45,76 +47,6 @@ class Prediction:
     names: tuple[str, ...]
     states: np.ndarray | None = None
     sensitivities: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class _Propagation:
-    """What a prediction without the Jacobian computed that one with it at the same
-    point would compute again.
-
-    Attributes
-    ----------
-    model, pset, data, theta
-        Where it was computed (matched by identity, ``theta`` by value).
-    value : tuple
-        The maps' values at every sample, split (:func:`estimator.linear.split_maps`).
-    rho : ndarray (K,)
-        Spectral bounds of the intervals' systems.
-    Phi : ndarray (K, nz, nz)
-        The transitions.
-    chunks : propagate.Chunks or None
-    z : ndarray (N, nz)
-        The augmented state history.
-    """
-
-    model: Model
-    pset: ParameterSet
-    data: FlightData
-    theta: np.ndarray
-    value: tuple
-    rho: np.ndarray
-    Phi: np.ndarray
-    chunks: propagate.Chunks | None
-    z: np.ndarray
-
-
-class Reuse:
-    """The last propagation without the Jacobian, for one with it at the same point.
-
-    A fit often evaluates the outputs at a trial point, then finds that it needs
-    the Jacobian there too (a chord step whose Jacobian bends): the values'
-    part of that work (the maps at every sample, the transitions, the state
-    history) is the same.  One ``Reuse`` serves the predictions of one fit;
-    it holds the newest propagation only.
-    """
-
-    def __init__(self):
-        self._last: _Propagation | None = None
-
-    def keep(self, propagation: _Propagation) -> None:
-        """Hold ``propagation`` in place of the one before."""
-        self._last = propagation
-
-    def matching(self, model: Model, pset: ParameterSet, data: FlightData,
-                 theta: np.ndarray) -> _Propagation | None:
-        """The propagation kept, if it was computed at ``theta`` for these objects.
-
-        Parameters
-        ----------
-        model, pset, data
-            The same objects (identity) as the kept propagation's.
-        theta : ndarray
-            Equal to the kept propagation's, element by element.
-
-        Returns
-        -------
-        _Propagation or None
-        """
-        last = self._last
-        if (last is None or last.model is not model or last.pset is not pset or last.data is not data
-                or not np.array_equal(last.theta, theta)):
-            return None
-        return last
 
 
 def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
@@ -421,7 +353,7 @@ def _predict_linear(model, pset, data, theta, jacobian, x_ref=None, start=None, 
         chunks = propagate.chunks_for(Phi)
         z = propagate.recur(Phi, z0, chunks)
         if reusable and not jacobian:
-            reuse.keep(_Propagation(model, pset, data, np.array(theta, dtype=float), sample, rho, Phi, chunks, z))
+            reuse.keep(Propagation(model, pset, data, np.array(theta, dtype=float), sample, rho, Phi, chunks, z))
     else:
         Phi, chunks, z = kept.Phi, kept.chunks, kept.z
 

@@ -196,7 +196,7 @@ def test_a_jacobian_at_a_point_whose_outputs_are_kept_reuses_their_propagation(m
     # a fit's chord step evaluates the outputs at a point, then the Jacobian there: the
     # values' part (maps at every sample, transitions, state history) is done once
     from estimator import propagate
-    from estimator.predict import Reuse
+    from estimator.reuse import Reuse
     effects = ("trim", "gyro_dynamics", "accel_dynamics")
     values = {k: v for e in effects for k, v in TRUE_VALUES[e].items()}
     data, _, true = simulated(effects, values, duration=0.2)

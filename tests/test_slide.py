@@ -10,7 +10,8 @@ from estimator import propagate
 from estimator.fit import fit, parameters_for, refit
 from estimator.gauss_newton import BEND_TOL, STEP_TOL
 from estimator.model import Model
-from estimator.predict import Reuse, predict
+from estimator.predict import predict
+from estimator.reuse import Reuse
 from estimator.results import Linearisation
 from estimator.slide import slid
 from estimator.vehicle import FlightData
