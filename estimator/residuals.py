@@ -166,15 +166,14 @@ def mode_gains(data: FlightData, prediction: np.ndarray, mode_list) -> tuple[Mod
 
 
 def _effective_samples(e: np.ndarray, max_lag: int = 50) -> float:
-    """Samples worth of independent information in an autocorrelated series."""
-    e = e - e.mean()
+    """Samples worth of independent information in an autocorrelated series: ``n``
+    over ``1 + 2 sum r_k``, the autocorrelations summed until the first below 0.05."""
     n = e.size
-    var = e @ e / n
-    if var == 0:
+    acov = autocovariances(e[:, None], max(1, min(max_lag, n // 4)))[:, 0]
+    if acov[0] == 0:
         return float(n)
     s = 1.0
-    for k in range(1, min(max_lag, n // 4)):
-        r = (e[:-k] @ e[k:]) / (n * var)
+    for r in acov[1:] / acov[0]:
         if r < 0.05:
             break
         s += 2 * r
