@@ -55,12 +55,18 @@ SCENARIO = {
 }
 
 
+def write_flight(directory: str) -> tuple[Scenario, Path]:
+    """The benchmark's 10 s flight (seed 1), written as a recording in ``directory``."""
+    sc = Scenario.from_dict(SCENARIO)
+    rec_path = Path(directory) / "ten.mcap"
+    write_simulation(rec_path, sc, sc.run(seed=1))
+    return sc, rec_path
+
+
 def main(window: float, step: float):
     print(f"machine: {machine()}")
     with tempfile.TemporaryDirectory() as d:
-        sc = Scenario.from_dict(SCENARIO)
-        rec_path = Path(d) / "ten.mcap"
-        write_simulation(rec_path, sc, sc.run(seed=1))
+        sc, rec_path = write_flight(d)
         settings = Settings(replay=str(rec_path), speed=0.0, effects=EFFECTS,
                             fix=FIX, window=window, step=step, max_backlog=10 ** 6,
                             rerun=f"save:{Path(d) / 'run.rrd'}", history=10 ** 6)
@@ -132,10 +138,8 @@ def breakdown(window: float, step: float):
     from estimator.predict import predict
 
     print(f"machine: {machine()}")
-    sc = Scenario.from_dict(SCENARIO)
     with tempfile.TemporaryDirectory() as d:
-        rec_path = Path(d) / "ten.mcap"
-        write_simulation(rec_path, sc, sc.run(seed=1))
+        sc, rec_path = write_flight(d)
         rec = read_recording(str(rec_path))
     frames = list(recording_frames(rec))
     instruments = rec.instruments()
