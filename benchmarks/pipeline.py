@@ -55,20 +55,38 @@ SCENARIO = {
 }
 
 
-def write_flight(directory: str) -> tuple[Scenario, Path]:
-    """The benchmark's 10 s flight (seed 1), written as a recording in ``directory``."""
+def write_flight(directory: str, seed: int = 1) -> tuple[Scenario, Path]:
+    """The benchmark's 10 s flight (noise ``seed``), written as a recording in ``directory``."""
     sc = Scenario.from_dict(SCENARIO)
-    rec_path = Path(directory) / "ten.mcap"
-    write_simulation(rec_path, sc, sc.run(seed=1))
+    rec_path = Path(directory) / f"ten_{seed}.mcap"
+    write_simulation(rec_path, sc, sc.run(seed=seed))
     return sc, rec_path
 
 
-def main(window: float, step: float):
+def worker_alone(rec, window: float, step: float, estimator: str = "windows") -> tuple[WindowWorker, float]:
+    """Every window of the recording ``rec`` fitted by a worker alone (its own thread; no ingest
+    thread, REST or Rerun); returns the stopped worker and the wall seconds it took."""
+    frames = list(recording_frames(rec))
+    instruments = rec.instruments()
+    worker = WindowWorker(setup(EFFECTS, list(FIX), instruments=instruments), rec.vehicle(), window=window,
+                          step=step, instruments=instruments, max_backlog=10 ** 6, history=10 ** 6,
+                          estimator=estimator)
+    worker.add_frames(frames)
+    worker.finish_input()
+    t0 = time.perf_counter()
+    worker.start()
+    worker.wait_idle(3600)
+    wall = time.perf_counter() - t0
+    worker.stop()
+    return worker, wall
+
+
+def main(window: float, step: float, estimator: str = "windows"):
     print(f"machine: {machine()}")
     with tempfile.TemporaryDirectory() as d:
         sc, rec_path = write_flight(d)
         settings = Settings(replay=str(rec_path), speed=0.0, effects=EFFECTS,
-                            fix=FIX, window=window, step=step, max_backlog=10 ** 6,
+                            fix=FIX, window=window, step=step, estimator=estimator, max_backlog=10 ** 6,
                             rerun=f"save:{Path(d) / 'run.rrd'}", history=10 ** 6)
         pipe = build_pipeline(settings)
         t0 = time.perf_counter()
@@ -88,6 +106,8 @@ def main(window: float, step: float):
           f"{stats['fitted']} fitted, {stats['skipped']} skipped, {stats['failed']} failed")
     print(f"wall time {wall:.1f} s: {flight / wall:.2f} s of flight per s of wall time "
           f"({len(state) / 1e6:.1f} MB of REST state, {rrd / 1e6:.1f} MB .rrd)")
+    print(f"estimator {estimator}: {stats['recursive']} windows updated recursively, {stats['warm']} warm "
+          f"and {stats['cold']} cold exact fits, {stats['fallbacks']} fallbacks")
     print(f"window fit time: median {np.median(fit_s) * 1e3:.1f} ms, p95 {np.percentile(fit_s, 95) * 1e3:.1f} ms")
     jac = np.array([r.summary["iterations"] for r in results])
     evals = np.array([r.summary["evaluations"] for r in results])
@@ -132,6 +152,7 @@ class Timers:
 
 def breakdown(window: float, step: float):
     """The worker alone, its CPU per window by part, and a prediction's fixed and per-sample cost."""
+    import estimator.covariance as covariance_module
     import estimator.fit as fit_module
     import estimator.gauss_newton as gn_module
     import service.worker as worker_module
@@ -141,26 +162,18 @@ def breakdown(window: float, step: float):
     with tempfile.TemporaryDirectory() as d:
         sc, rec_path = write_flight(d)
         rec = read_recording(str(rec_path))
-    frames = list(recording_frames(rec))
-    instruments = rec.instruments()
-    worker = WindowWorker(setup(EFFECTS, list(FIX), instruments=instruments), rec.vehicle(), window=window,
-                          step=step, instruments=instruments, max_backlog=10 ** 6, history=10 ** 6)
     timers = Timers()
     with_jacobian = lambda a, k: " with the Jacobian" if k.get("jacobian", True) else " without"  # noqa: E731
     timers.wrap(fit_module, "predict", "fit's predictions", with_jacobian)
     timers.wrap(fit_module, "slid", "slide (continuation, transient, change of variables)")
-    timers.wrap(fit_module, "coloured_information", "coloured-noise covariance")
+    timers.wrap(covariance_module, "coloured_information", "coloured-noise covariance")
     timers.wrap(gn_module, "_decompose", "SVD of the Jacobian")
     timers.wrap(fit_module, "gauss_newton", "Gauss-Newton")
     timers.wrap(worker_module, "refit", "window fit (refit)")
     timers.wrap(worker_module, "fit", "cold fits (first window, fallbacks)", mute=True)
     timers.wrap(WindowWorker, "_do", "worker")
     timers.wrap(WindowWorker, "_take_job", "window data")
-    worker.add_frames(frames)
-    worker.finish_input()
-    worker.start()
-    worker.wait_idle(3600)
-    worker.stop()
+    worker, _ = worker_alone(rec, window, step)
     n = worker.stats()["fitted"]
     sec = timers.seconds
     slide = "slide (continuation, transient, change of variables)"
@@ -213,7 +226,9 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--window", type=float, default=0.2)
     ap.add_argument("--step", type=float, default=0.02)
+    ap.add_argument("--estimator", choices=("windows", "recursive"), default="windows",
+                    help="exact window fits (default) or recursive updates")
     ap.add_argument("--breakdown", action="store_true",
                     help="the worker alone: its CPU per window by part, and a prediction's cost")
     a = ap.parse_args()
-    breakdown(a.window, a.step) if a.breakdown else main(a.window, a.step)
+    breakdown(a.window, a.step) if a.breakdown else main(a.window, a.step, a.estimator)

@@ -17,7 +17,7 @@ from typing import Mapping
 import numpy as np
 from scipy.optimize import least_squares
 
-from .coloured import coloured_information, information_inverse
+from .covariance import covariances, with_estimates
 from .effects.base import Stage
 from .errors import FitError, ParameterError, SpinfitError
 from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton
@@ -346,29 +346,9 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     pred = evaluate(x, jacobian=False)          # the Jacobian may come from one short step before
     jac_at = res.jacobian_at if isinstance(res, GaussNewtonResult) else x
     e = data.y - pred.y
-    R = np.mean(e ** 2, axis=0)
-    inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
     linear = evaluate(jac_at)                   # outputs and Jacobian where the covariance comes from
-    Jw = linear.jac * inv[None, :, None]
-    rows = Jw.reshape(-1, P)
-    A = rows.T @ rows
-    B = (rows * np.tile(R * inv ** 2, data.n)[:, None]).T @ rows
-    Ainv, unidentified, Aplus = _pinv(A, names)
-    if unidentified:
-        warnings.append("the data do not identify: " + ", ".join(unidentified))
-    cov = Ainv @ B @ Ainv
-    colour = coloured_information(linear.jac, inv ** 2, e, Aplus)
-    cov_coloured = Ainv @ colour.B @ Ainv
-    if colour.approximate:
-        warnings.append(f"coloured sigmas approximate: the residuals' noise model misses their "
-                        f"autocovariance by {colour.miss:.0%} of the variance (a correlation time "
-                        "that is a large part of the window)")
-    sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
-    fitted = params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
-    near = np.isclose(x, lo) | np.isclose(x, hi)
-    at_bounds = [n for n, at in zip(names, near) if at]
-    if at_bounds:
-        warnings.append("at a bound: " + ", ".join(at_bounds))
+    cov, cov_coloured = covariances(linear.jac, e, sig, names, warnings)
+    fitted = with_estimates(params, x, cov, lo, hi, warnings)
     ok = res.converged if isinstance(res, GaussNewtonResult) else res.status > 0
     converged = bool(ok and np.all(np.isfinite(x)))
     return FitResult(
@@ -383,19 +363,3 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
                                     (data.t, data.V, data.qbar, data.p), data.vehicle,
                                     Linearisation.held_part(params),
                                     solution=(np.array(x, dtype=float), pred)))
-
-
-def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Inverse of the information matrix (:func:`estimator.coloured.information_inverse`).
-
-    The parameters of the directions the data do not identify are named, and
-    their variance comes out large rather than as a crash.  Also returns the
-    plain pseudo-inverse, which the coloured covariance projects with.
-    """
-    plain, null, d = information_inverse(A)
-    if not null.shape[1]:
-        return plain, [], plain
-    weak = np.abs(null).max(axis=1) > 0.3
-    # unidentified directions: give them infinite variance along the null space
-    inv = plain + (null @ null.T) / np.outer(d, d) * 1e30
-    return inv, [n for n, flag in zip(names, weak) if flag], plain

@@ -240,7 +240,7 @@ class Pipeline:
             "samples": {k: w[k] for k in ("imu_received", "imu_rejected", "flight_received", "flight_rejected",
                                          "imu_buffered", "flight_buffered", "first_t", "last_t")},
             "windows": {k: w[k] for k in ("fitted", "skipped", "failed", "pending", "warm", "cold",
-                                         "fallbacks", "restarts")},
+                                         "recursive", "fallbacks", "restarts")},
             "record": None if self.record is None else self.record.counts(),
         }
 
@@ -273,7 +273,7 @@ def build_pipeline(settings: Settings, on_event: Callable[[str, str], None] | No
     fs = setup(settings.effects, list(settings.fix), list(settings.free), list(settings.guess), instruments)
     worker = WindowWorker(fs, vehicle, window=settings.window, step=settings.step, instruments=instruments,
                           weights=parse_weights(settings.weights), max_backlog=settings.max_backlog,
-                          history=settings.history)
+                          history=settings.history, estimator=settings.estimator)
     metadata["vehicle"] = vehicle.as_dict()
     if instruments:
         metadata["instruments"] = instruments

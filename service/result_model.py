@@ -59,9 +59,11 @@ class WindowResultModel(BaseModel):
     V: float = Field(description="mean speed over the window (m/s)")
     qbar: float = Field(description="mean dynamic pressure over the window (Pa)")
     p: float = Field(description="mean spin rate over the window (rad/s)")
-    start: Literal["warm", "cold"] = Field(
-        description="warm: started from the previous window's solution; cold: from data guesses")
-    fallback: str | None = Field(None, description="why a warm start was abandoned for a cold one")
+    start: Literal["warm", "cold", "recursive"] = Field(
+        description="warm: fitted from the previous window's solution; cold: from data guesses; recursive: "
+                    "updated from the previous window, its new samples propagated (--estimator recursive)")
+    fallback: str | None = Field(None, description="why a recursive update was abandoned for an exact fit, "
+                                                   "or a warm start for a cold one")
     model_version: int = Field(description="increments with every model change")
     completed_at: float = Field(description="wall-clock time the result was ready (Unix s)")
     latency: float = Field(description="wall seconds from the window's last sample arriving to its result")

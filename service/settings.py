@@ -15,6 +15,7 @@ from estimator.errors import SpinfitError
 from estimator.vehicle import Vehicle
 
 from .serial_source import DEFAULT_BAUD
+from .worker import ESTIMATORS
 
 
 class SettingsError(SpinfitError, ValueError):
@@ -47,6 +48,10 @@ class Settings:
         Explicit channel weights ``q=1,r=1,ay=1,az=1`` (default: maximum likelihood).
     window, step : float
         Window length and spacing (s of telemetry time).
+    estimator : str
+        ``windows`` (each window fitted exactly) or ``recursive`` (each
+        window updated from the previous one, its new samples propagated once:
+        :mod:`estimator.recursive`).
     max_backlog : int
         Complete windows that may wait for the fitter; when more are waiting
         the oldest are skipped (and counted), so the worker catches up with
@@ -78,6 +83,7 @@ class Settings:
     weights: str | None = None
     window: float = 0.5
     step: float = 0.25
+    estimator: str = "windows"
     max_backlog: int = 1
     history: int = 10_000
     host: str = "127.0.0.1"
@@ -97,6 +103,8 @@ class Settings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SettingsError(f"{name} {v!r}: expected a positive number of seconds")
+        if self.estimator not in ESTIMATORS:
+            raise SettingsError(f"estimator {self.estimator!r}: expected one of {', '.join(ESTIMATORS)}")
         if not (math.isfinite(self.speed) and self.speed >= 0):
             raise SettingsError(f"speed {self.speed!r}: expected a finite number >= 0")
         for name in ("max_backlog", "history"):

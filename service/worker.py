@@ -18,6 +18,14 @@ carried into the new model's parameter set, see :func:`warm_parameters`);
 when that does not converge or fits much worse than the previous window, a
 fresh fit (data guesses) is made and the better one kept.  The model can
 change at any time; the next window uses the new one.
+
+With ``estimator="recursive"`` a window after a fitted one is instead
+updated recursively (:class:`estimator.recursive.RecursiveWindows`): only
+its new samples are propagated, once.  A window that cannot be updated so
+(the first, one after a model change or a gap, a model the recursion does
+not take) or whose misfit rises beyond ``WARM_MISFIT_RATIO`` times the
+previous window's is fitted exactly, and the recursion starts again from
+that fit.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from estimator.errors import DataError, FitError, SpinfitError
 from estimator.fit import fit, parameters_for, refit
 from estimator.model import Model
 from estimator.parameters import ParameterSet
+from estimator.recursive import RecursiveWindows
 from estimator.results import FitResult
 from estimator.rigid_body import STATE_NAMES
 from estimator.start import initial_state, noise_floor
@@ -53,6 +62,9 @@ MIN_SAMPLES = 20
 WARM_MISFIT_RATIO = 1.5
 """A warm start whose misfit exceeds this multiple of the previous window's is abandoned."""
 
+ESTIMATORS = ("windows", "recursive")
+"""Exact window fits, or recursive updates of the previous window's (:mod:`estimator.recursive`)."""
+
 
 @dataclass(frozen=True)
 class WindowResult:
@@ -69,9 +81,9 @@ class WindowResult:
     V, qbar, p : float
         Mean flight conditions over the window (m/s, Pa, rad/s).
     start : str
-        ``"warm"`` or ``"cold"``.
+        ``"warm"`` or ``"cold"`` (exact fits), ``"recursive"`` (updated).
     fallback : str or None
-        Why a warm start was abandoned.
+        Why a recursive update or a warm start was abandoned.
     model_version : int
     completed_at : float
         Wall-clock time of the result (Unix s).
@@ -179,17 +191,26 @@ class WindowWorker:
         Results kept for :meth:`results` (without their arrays).
     keep_recent : int
         Newest results kept with their fit and data (:meth:`recent`).
+    estimator : str
+        ``"windows"`` (every window fitted exactly) or ``"recursive"``
+        (:data:`ESTIMATORS`).
     """
 
     def __init__(self, setup: FitSetup, vehicle: Vehicle, *, window: float = 0.5, step: float = 0.25,
                  instruments: Mapping[str, float] | None = None,
                  weights: Mapping[str, float] | None = None, max_backlog: int = 1,
-                 history: int = 10_000, keep_recent: int = 8, clock: Callable[[], float] = time.monotonic):
+                 history: int = 10_000, keep_recent: int = 8, clock: Callable[[], float] = time.monotonic,
+                 estimator: str = "windows"):
+        if estimator not in ESTIMATORS:
+            raise DataError(f"estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
         if not (window > 0 and step > 0):
             raise DataError(f"window {window} s and step {step} s must be positive")
         if max_backlog < 1:
             raise DataError(f"max_backlog {max_backlog}: expected at least 1")
         self.vehicle = vehicle
+        self.estimator = estimator
+        self._recursion: RecursiveWindows | None = None    # the fit thread's own
+        self._told: Model | None = None                     # the last model said not to recurse
         self.window, self.step = float(window), float(step)
         self.weights = weights
         self.max_backlog = int(max_backlog)
@@ -212,7 +233,8 @@ class WindowWorker:
         self._prev: tuple[WindowResult, float] | None = None   # (result, its misfit)
         self._results: deque[WindowResult] = deque(maxlen=history)
         self._recent: deque[WindowResult] = deque(maxlen=keep_recent)
-        self._counts = Counter(fitted=0, skipped=0, failed=0, warm=0, cold=0, fallbacks=0, restarts=0)
+        self._counts = Counter(fitted=0, skipped=0, failed=0, warm=0, cold=0, recursive=0, fallbacks=0,
+                               restarts=0)
         self.last_error: str | None = None
         self.error: BaseException | None = None
         self._cond = threading.Condition()
@@ -424,8 +446,9 @@ class WindowWorker:
             self._results.append(result.stripped())
             self._recent.append(result)
         if fallback:
-            self._emit("warning", f"window {result.t_start:.3f}-{result.t_end:.3f} s: warm start abandoned "
-                                  f"({fallback}); fitted from data guesses")
+            what = (f"{fallback}; refitted exactly" if start == "warm" else
+                    f"warm start abandoned ({fallback}); fitted from data guesses")
+            self._emit("warning", f"window {result.t_start:.3f}-{result.t_end:.3f} s: {what}")
         for w in fitted.warnings:
             self._emit("warning", f"window {result.t_start:.3f}-{result.t_end:.3f} s: {w}")
         for listener in list(self._listeners):
@@ -441,9 +464,35 @@ class WindowWorker:
         self._emit("warning", f"window {k} not fitted: {reason}")
 
     def _fit(self, model: Model, template: ParameterSet, keep, data: FlightData, prev):
-        """Warm start from ``prev`` if it can, else a fresh fit; ``(fit, start, fallback, misfit)``."""
+        """A recursive update or a warm start from ``prev`` if it can, else a fresh fit;
+        ``(fit, start, fallback, misfit)``."""
         scale = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
         floor = np.maximum(noise_floor(data.y), 1e-9 * scale + 1e-15)
+        fallback = None
+        recursion, self._recursion = self._recursion, None
+        if recursion is not None and prev is not None and prev[0].fit.model.effects == model.effects:
+            updated = recursion.update(data)
+            if updated is None:
+                fallback = f"recursive update declined: {recursion.declined}"
+            else:
+                m = misfit(updated, floor)
+                if m <= WARM_MISFIT_RATIO * prev[1]:
+                    self._recursion = recursion
+                    return updated, "recursive", None, m
+                fallback = f"recursive update's misfit {m:.3g} against {prev[1]:.3g} in the previous window"
+        out = self._fit_exact(model, template, keep, data, prev, floor)
+        if self.estimator == "recursive":
+            if RecursiveWindows.applies(out[0]):
+                self._recursion = RecursiveWindows(out[0])
+            elif self._told != model:
+                self._told = model
+                self._emit("info", f"the model {model} cannot be updated recursively (a nonlinear or delayed "
+                                   "model, an initial state held, or explicit weights): every window is fitted "
+                                   "exactly")
+        return out if fallback is None or out[2] is not None else out[:2] + (fallback,) + out[3:]
+
+    def _fit_exact(self, model: Model, template: ParameterSet, keep, data: FlightData, prev, floor):
+        """Warm start from ``prev`` if it can, else a fresh fit; ``(fit, start, fallback, misfit)``."""
         tried = []
         fallback = None
         if prev is not None:

@@ -256,3 +256,35 @@ def test_the_live_loop_diagnose_add_the_effect_diagnose_again(tmp_path):
             assert client.get("/diagnosis", params={"budget": 0}).status_code == 422
     finally:
         line.close()
+
+
+def test_the_recursive_estimator_end_to_end_over_a_pty_rest_and_rerun(tmp_path):
+    rec, truth = write_flight(tmp_path / "flight.mcap", effects={"gyro_dynamics"}, params=TRUE_GYRO,
+                              duration=1.0, noise=NOISE, seed=12)
+    line = PtyLine()
+    settings = Settings(serial=line.path, vehicle=ROCKET, effects=("gyro_dynamics",), window=0.25, step=0.025,
+                        estimator="recursive", max_backlog=1000, rerun=f"save:{tmp_path / 'run.rrd'}")
+    try:
+        with serving(settings) as client:
+            write_all(line, stream_bytes(rec))
+            windows_done(client, expected=30)             # 0 .. 0.999 s: windows at 0 .. 0.725 s complete
+            ingest = get(client, "/ingest").json()["windows"]
+            windows = get(client, "/coefficients").json()["windows"]
+    finally:
+        line.close()
+    assert (ingest["fitted"], ingest["cold"], ingest["recursive"], ingest["fallbacks"]) == (30, 1, 29, 0)
+    assert [w["start"] for w in windows] == ["cold"] + ["recursive"] * 29
+    for w in windows[1:]:
+        assert w["message"] == "recursive update: 25 new samples propagated" and w["samples"] == 250
+        for name in CHECKED:
+            p = w["parameters"][name]
+            assert p["sigma"] > 0 and abs(p["value"] - truth[name]) < 4 * p["sigma"], (w["t_start"], name, p)
+        for c, noise in NOISE.items():
+            assert w["channels"][c]["rms"] == pytest.approx(noise, rel=0.2)
+    series = _columns(tmp_path / "run.rrd")
+    t, value = series["/coefficients/Cma/value"]
+    np.testing.assert_allclose(value, [w["parameters"]["Cma"]["value"] for w in windows], rtol=1e-12)
+    tm, model = series["/channels/q/model"]
+    _, residual = series["/channels/q/residual"]
+    assert tm.size == rec.imu_t[rec.imu_t < 0.975 - 1e-7].size          # every sample the windows cover, once
+    assert np.sqrt(np.mean(residual ** 2)) == pytest.approx(NOISE["q"], rel=0.15)

@@ -352,3 +352,78 @@ def test_windows_that_reach_the_rerun_sink_together_are_logged_as_columns(flight
     t, y = (np.concatenate(a) for a in zip(*series["/channels/q/measured"]))
     covered = rec.imu_t[rec.imu_t <= results[-1].t_end + 1e-9]
     np.testing.assert_allclose(np.sort(t), covered, atol=1e-9)       # every sample once
+
+
+def test_recursive_windows_follow_the_exact_ones_propagating_only_their_new_samples(flight):
+    _, frames, truth = flight
+    kw = dict(max_backlog=1000, window=0.25, step=0.025)
+    exact = fitted_worker(frames, **kw).results()
+    w = fitted_worker(frames, estimator="recursive", **kw)
+    rec = w.results()
+    assert [r.start for r in rec] == ["cold"] + ["recursive"] * 50
+    stats = w.stats()
+    assert (stats["recursive"], stats["cold"], stats["fallbacks"], stats["failed"]) == (50, 1, 0, 0)
+    assert all(r.summary["message"] == "recursive update: 25 new samples propagated" for r in rec[1:])
+    for a, b in zip(rec[1:], exact[1:]):
+        assert (a.t_start, a.t_end) == (b.t_start, b.t_end)
+        for n in ("Cma", "Cza", "Cmq", "q0"):
+            assert abs(a.value(n) - b.value(n)) < 0.2 * b.sigma(n), (a.t_start, n)
+            assert a.sigma(n) == pytest.approx(b.sigma(n), rel=0.02)
+        assert abs(a.value("Cma") - truth["Cma"]) < 4 * a.sigma("Cma")
+    json.dumps(rec[-1].to_dict(), allow_nan=False)
+
+
+def test_recursive_windows_start_again_from_an_exact_fit_after_a_model_change(flight):
+    _, frames, _ = flight
+    w = make_worker(max_backlog=1000, window=0.25, step=0.025, estimator="recursive")
+    try:
+        w.add_frames([f for f in frames if f.t_us < 610_000])       # windows 0 .. 14 complete
+        wait_for(lambda: len(w.results()) == 15 and w.idle(), what="fifteen windows")
+        w.add_effect("trim")
+        w.add_frames([f for f in frames if f.t_us >= 610_000])
+        w.finish_input()
+        assert w.wait_idle(60)
+    finally:
+        w.stop()
+    results = w.results()
+    assert [r.start for r in results] == ["cold"] + ["recursive"] * 14 + ["warm"] + ["recursive"] * 35
+    assert [r.model_version for r in results] == [0] * 15 + [1] * 36
+    assert "Cm0" in results[-1].summary["parameters"] and w.stats()["fallbacks"] == 0
+
+
+def test_a_declined_recursive_update_falls_back_to_an_exact_fit_and_says_why(flight, monkeypatch):
+    import estimator.recursive as recursive_module
+    _, frames, _ = flight
+    monkeypatch.setattr(recursive_module, "SIGMA_JUMP", 1.0)     # every update declines
+    events = []
+    w = make_worker(max_backlog=1000, window=0.25, step=0.025, estimator="recursive")
+    w.on_event(lambda level, msg: events.append(msg))
+    try:
+        w.add_frames(frames)
+        w.finish_input()
+        assert w.wait_idle(60)
+    finally:
+        w.stop()
+    results = w.results()
+    assert [r.start for r in results] == ["cold"] + ["warm"] * 50
+    assert all(r.fallback.startswith("recursive update declined: the sigma of ") for r in results[1:])
+    assert w.stats()["fallbacks"] == 50 and w.stats()["recursive"] == 0
+    assert sum("recursive update declined" in m and m.endswith("; refitted exactly") for m in events) == 50
+    with pytest.raises(ValueError, match="estimator 'kalman': expected one of windows, recursive"):
+        WindowWorker(setup(()), ROCKET, estimator="kalman")
+
+
+def test_a_model_the_recursion_cannot_take_is_fitted_exactly_and_said_so_once(flight):
+    _, frames, _ = flight
+    events = []
+    w = make_worker(("gyro_delay",), max_backlog=100, window=0.5, step=0.25, estimator="recursive")
+    w.on_event(lambda level, msg: events.append((level, msg)))
+    try:
+        w.add_frames(frames)
+        w.finish_input()
+        assert w.wait_idle(60)
+    finally:
+        w.stop()
+    assert [r.start for r in w.results()] == ["cold"] + ["warm"] * 4
+    told = [m for level, m in events if "cannot be updated recursively" in m]
+    assert len(told) == 1 and "every window is fitted exactly" in told[0]

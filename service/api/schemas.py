@@ -83,7 +83,8 @@ class IngestWindows(BaseModel):
     pending: int = Field(description="complete windows waiting for the worker")
     warm: int
     cold: int
-    fallbacks: int = Field(description="warm starts abandoned for a fresh fit")
+    recursive: int = Field(0, description="windows updated recursively (--estimator recursive)")
+    fallbacks: int = Field(description="warm starts abandoned for a fresh fit, recursive updates for an exact one")
     restarts: int = Field(description="times the sender's clock went back (a new stream)")
 
 

@@ -93,13 +93,13 @@ def _pm(value, sigma, fmt: str = "#.5g") -> str:
 
 def history_table(results, names) -> str:
     """The coefficient history, one window a line."""
-    head = f"{'window (s)':<13}{'V m/s':>7}{'qbar kPa':>9}" + "".join(f"{n:>20}" for n in names) + f"{'start':>7}{'fit s':>7}"
+    head = f"{'window (s)':<13}{'V m/s':>7}{'qbar kPa':>9}" + "".join(f"{n:>20}" for n in names) + f"{'start':>10}{'fit s':>7}"
     lines = [head, "-" * len(head)]
     for r in results:
         cells = "".join(f"{_pm(r.value(n), r.sigma(n)):>20}" if n in r.summary["parameters"] else f"{'-':>20}"
                         for n in names)
         lines.append(f"{r.t_start:5.2f}-{r.t_end:5.2f}  {r.V:7.1f}{r.qbar / 1e3:9.1f}{cells}"
-                     f"{r.start:>7}{r.summary['fit_seconds']:7.2f}")
+                     f"{r.start:>10}{r.summary['fit_seconds']:7.2f}")
     return "\n".join(lines)
 
 
@@ -173,7 +173,8 @@ def run(args) -> int:
             fits = [r.summary["fit_seconds"] for r in results]
             warm = [r.summary["fit_seconds"] for r in results if r.start == "warm"]
             print(f"windows: {counts['fitted']} fitted, {counts['skipped']} skipped (worker behind real time), "
-                  f"{counts['failed']} failed; {counts['warm']} warm starts, {counts['cold']} cold; fit time "
+                  f"{counts['failed']} failed; {counts['warm']} warm starts, {counts['cold']} cold"
+                  + (f", {counts['recursive']} recursive updates" if counts["recursive"] else "") + "; fit time "
                   f"median {median(fits):.2f} s" + (f" (warm {median(warm):.2f} s)" if warm else ""))
             truth = rec.truth()
             shown = {n: truth[n] for n in names if n in truth}

@@ -17,6 +17,7 @@ from ..options import split_names
 from ..pipeline import build_pipeline
 from ..serial_source import DEFAULT_BAUD
 from ..settings import Settings, SettingsError
+from ..worker import ESTIMATORS
 from .record import positive_int, positive_seconds
 from .replay import speed
 
@@ -48,6 +49,10 @@ def add_model_arguments(p: argparse.ArgumentParser, effects: str = "") -> None:
     p.add_argument("--weights", metavar="q=1,r=1,ay=1,az=1", help="explicit channel weights (default: maximum likelihood)")
     p.add_argument("--window", type=positive_seconds, default=0.5, metavar="S", help="window length (s, default 0.5)")
     p.add_argument("--step", type=positive_seconds, default=0.25, metavar="S", help="window spacing (s, default 0.25)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default="windows",
+                   help="windows: fit every window exactly (default); recursive: update each window from the "
+                        "previous one, propagating only its new samples (about 5 times faster, estimates within "
+                        "a fraction of a sigma of the exact fits; see docs/model.md)")
     p.add_argument("--max-backlog", type=positive_int, default=1, metavar="N",
                    help="complete windows that may wait for the fitter; older ones are skipped (default 1)")
 
@@ -109,7 +114,7 @@ def settings_from(args, **overrides) -> Settings:
         replay=getattr(args, "replay", None), speed=getattr(args, "speed", 1.0), vehicle=vehicle,
         effects=tuple(split_names(args.effects)), fix=tuple(args.fix or ()),
         free=tuple(args.free or ()), guess=tuple(args.guess or ()), weights=args.weights, window=args.window,
-        step=args.step, max_backlog=args.max_backlog, host=args.host, port=args.port,
+        step=args.step, estimator=args.estimator, max_backlog=args.max_backlog, host=args.host, port=args.port,
         token=args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None,
         rerun=getattr(args, "rerun", "off"), record=getattr(args, "record", None))
     values.update(overrides)

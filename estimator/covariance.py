@@ -1,0 +1,79 @@
+"""The fitted parameters' covariance: Cramer-Rao and sandwich, white and coloured residuals.
+
+Shared by the batch fits (:mod:`estimator.fit`) and the recursive windows
+(:mod:`estimator.recursive`), so that both report their sigmas the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .coloured import coloured_information, information_inverse
+from .parameters import ParameterSet
+
+
+def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings: list):
+    """The parameters' covariance, plain and for coloured residuals.
+
+    Parameters
+    ----------
+    jac : ndarray (N, 4, P)
+        Output sensitivities where the covariance is computed.
+    e : ndarray (N, 4)
+        Residuals at the solution.
+    sig : ndarray (4,)
+        The channels' weighting sigmas (infinite: a channel left out).
+    names : tuple of str
+        The free parameters.
+    warnings : list
+        Appended to: unidentified parameters, approximate coloured sigmas.
+
+    Returns
+    -------
+    cov, cov_coloured : ndarray (P, P)
+        The sandwich ``A^-1 B A^-1`` with white residuals of each channel's
+        variance, and with autoregressive ones (:mod:`estimator.coloured`).
+    """
+    N, _, P = jac.shape
+    R = np.mean(e ** 2, axis=0)
+    inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
+    rows = (jac * inv[None, :, None]).reshape(-1, P)
+    A = rows.T @ rows
+    B = (rows * np.tile(R * inv ** 2, N)[:, None]).T @ rows
+    Ainv, unidentified, Aplus = _pinv(A, names)
+    if unidentified:
+        warnings.append("the data do not identify: " + ", ".join(unidentified))
+    colour = coloured_information(jac, inv ** 2, e, Aplus)
+    if colour.approximate:
+        warnings.append(f"coloured sigmas approximate: the residuals' noise model misses their "
+                        f"autocovariance by {colour.miss:.0%} of the variance (a correlation time "
+                        "that is a large part of the window)")
+    return Ainv @ B @ Ainv, Ainv @ colour.B @ Ainv
+
+
+def with_estimates(params: ParameterSet, x: np.ndarray, cov: np.ndarray, lo, hi,
+                   warnings: list) -> ParameterSet:
+    """``params`` with the free values ``x`` and their sigmas from ``cov``; warns of values at a bound."""
+    names = params.free_names
+    sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
+    near = np.isclose(x, lo) | np.isclose(x, hi)
+    at_bounds = [n for n, at in zip(names, near) if at]
+    if at_bounds:
+        warnings.append("at a bound: " + ", ".join(at_bounds))
+    return params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
+
+
+def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Inverse of the information matrix (:func:`estimator.coloured.information_inverse`).
+
+    The parameters of the directions the data do not identify are named, and
+    their variance comes out large rather than as a crash.  Also returns the
+    plain pseudo-inverse, which the coloured covariance projects with.
+    """
+    plain, null, d = information_inverse(A)
+    if not null.shape[1]:
+        return plain, [], plain
+    weak = np.abs(null).max(axis=1) > 0.3
+    # unidentified directions: give them infinite variance along the null space
+    inv = plain + (null @ null.T) / np.outer(d, d) * 1e30
+    return inv, [n for n, flag in zip(names, weak) if flag], plain

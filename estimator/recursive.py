@@ -1,0 +1,208 @@
+"""Sliding windows fitted recursively: one propagation of the new samples per window.
+
+An exact window fit propagates all of its samples at least twice, at its own
+parameters, with sensitivities; with windows of 0.2 s every 20 ms each sample
+is propagated about 20 times.  Here each sample is propagated once, when it
+arrives, from the previous window's solution, and the window's fit is a
+Gauss-Newton step on the linear model of every output it holds::
+
+    y_k(theta) ~ y_k(theta_k) + J_k (theta - theta_k)
+
+each sample linearised where it was propagated (a recursive prediction-error
+method, Ljung and Soderstrom 1983, with a rectangular window: the samples that
+leave the window take their information with them).  The window's initial
+state stays a parameter: as the window moves on, the outputs are re-expressed
+in the state at its new first sample, ``s' = x(theta, s)``, through
+``D = d(theta, s') / d(theta, s)`` (the identity but for the state rows, which
+are the propagated state sensitivities), as :mod:`estimator.slide` does.
+
+What it is not: the window's outputs are not re-propagated at the window's
+own solution, so where the model bends over the scatter of the estimates
+(poorly determined parameters late in a flight) the estimate differs from
+the exact window fit's by a fraction of its sigma; and the instruments carry
+what they integrated since the recording began instead of starting each
+window in steady state.  :class:`RecursiveWindows` measures its own misfit;
+the service's worker (:mod:`service.worker`) falls back to an exact window
+fit whenever it rises.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .covariance import covariances, with_estimates
+from .errors import DataError
+from .parameters import ParameterSet
+from .predict import Prediction, _predict_linear, predict
+from .results import FitResult, Linearisation, channel_stats
+from .rigid_body import STATE_NAMES
+from .slide import SAME_TIME
+from .start import residual_floor
+from .vehicle import FlightData
+
+
+SIGMA_JUMP = 1.5
+"""An update whose sigma of any coefficient differs from the previous window's by more than this
+factor is declined.  Nine tenths of the samples are shared, so the sigmas move by about 10 % a
+window (99th percentile 23-32 % on the pipeline benchmark's flight, 3 seeds); a jump means a
+parameter the data hardly determine, whose linear model, and sigma, depend on where it was
+taken: an exact fit is the answer there."""
+
+
+class RecursiveWindows:
+    """The current window as linear models of its outputs and states in the parameters.
+
+    Parameters
+    ----------
+    result : FitResult
+        An exact fit of the first window (its linearisation: sensitivities
+        and solution), from :func:`estimator.fit.fit` or ``refit``.
+
+    Raises
+    ------
+    DataError
+        The model or the fit cannot go on recursively (see :meth:`applies`).
+
+    Attributes
+    ----------
+    theta : ndarray (P,)
+        The current window's estimate, in ``params.free_names`` order.
+    sigma : ndarray (4,)
+        The channels' noise sigmas (maximum likelihood, from the last window).
+    declined : str or None
+        Why the last :meth:`update` returned None.
+    """
+
+    def __init__(self, result: FitResult):
+        lin = result.linearisation
+        if not self.applies(result):
+            raise DataError("this fit cannot be continued recursively (a nonlinear or delayed model, "
+                            "initial states not all free, or no sensitivities)")
+        self.model = result.model
+        self.params: ParameterSet = result.parameters
+        self.names = self.params.free_names
+        self._states = [self.names.index(n) for n in STATE_NAMES]
+        self._coefficients = [i for i in range(len(self.names)) if i not in self._states]
+        self._lo, self._hi = self.params.bounds()
+        self._held = lin.held
+        self._vehicle = lin.vehicle
+        self.weighting = result.weighting
+        self.declined: str | None = None
+        x, sol = lin.solution
+        pred = lin.prediction
+        t, V, qbar, p = (np.asarray(a, dtype=float) for a in lin.grid)
+        if not np.array_equal(lin.theta, x):   # the fit's last Jacobian was taken a step before
+            pred = sol = predict(self.model, self.params, FlightData(t, result.y, V, qbar, p, self._vehicle),
+                                 x, jacobian=True)
+        J, S = np.array(pred.jac, dtype=float), np.array(pred.sensitivities, dtype=float)
+        theta = np.array(x, dtype=float)
+        self._commit(theta, np.array([c.sigma for c in result.channels.values()], dtype=float),
+                     np.sqrt(np.clip(np.diag(result.covariance), 0, None)), result.parameters,
+                     J, S, sol.y - J @ theta, sol.states - S @ theta, (t, V, qbar, p))
+
+    def _commit(self, theta, sigma, sigmas, params, J, S, y0, z0, grid) -> None:
+        """The current window: ``y(theta) = y0 + J theta``, ``z(theta) = z0 + S theta`` on ``grid``."""
+        self.theta, self.sigma, self._sigmas, self.params = theta, sigma, sigmas, params
+        self._J, self._S, self._y0, self._z0 = J, S, y0, z0      # (N, 4, P), (N, nz, P), (N, 4), (N, nz)
+        self._t, self._V, self._qbar, self._p = (np.asarray(a, dtype=float) for a in grid)
+
+    @staticmethod
+    def applies(result: FitResult) -> bool:
+        """Whether ``result`` can start a recursion: a linear, undelayed model with every
+        initial state free, maximum-likelihood weights, and its sensitivities at hand."""
+        lin = result.linearisation
+        model = result.model
+        return bool(
+            model.linear and not model.delayed and result.weighting == "ml"
+            and lin is not None and lin.solution is not None
+            and lin.prediction.sensitivities is not None and lin.solution[1].states is not None
+            and tuple(lin.prediction.names) == result.parameters.free_names
+            and all(n in result.parameters.free_names for n in STATE_NAMES))
+
+    def _decline(self, reason: str) -> None:
+        self.declined = reason
+
+    def update(self, data: FlightData) -> FitResult | None:
+        """The next window's fit, or None (and :attr:`declined` says why).
+
+        ``data`` must start inside the current window, on its samples and in
+        its conditions, for the same vehicle, and end after it.  Only its new
+        samples are propagated (from the current solution, with
+        sensitivities); the window's estimate is then one Gauss-Newton step
+        on the linear models of all its outputs, which is their minimum.
+        Declined, and nothing changed, where the window does not continue
+        the current one, where the propagation or the step is not finite, or
+        where a coefficient's sigma jumps (:data:`SIGMA_JUMP`).
+        """
+        t0 = time.perf_counter()
+        self.declined = None
+        m = int(np.searchsorted(self._t, data.t[0] - SAME_TIME))
+        shared = self._t.size - m
+        if (data.vehicle != self._vehicle or m == 0 or shared < 2 or shared >= data.n
+                or np.max(np.abs(self._t[m:] - data.t[:shared])) > SAME_TIME):
+            return self._decline("the window does not continue the previous one on its samples")
+        for old, new in zip((self._V, self._qbar, self._p), (data.V, data.qbar, data.p)):
+            if not (np.array_equal(old[m:], new[:shared]) or np.allclose(old[m:], new[:shared], rtol=1e-12)):
+                return self._decline("the flight conditions of the shared samples changed")
+        theta = self.theta
+        start = (self._z0[-1] + self._S[-1] @ theta, self._S[-1])
+        tail = FlightData(data.t[shared - 1:], data.y[shared - 1:], data.V[shared - 1:],
+                          data.qbar[shared - 1:], data.p[shared - 1:], data.vehicle)
+        with np.errstate(over="ignore", invalid="ignore"):
+            on, _ = _predict_linear(self.model, self.params, tail, theta, True, start=start)
+        if not (np.all(np.isfinite(on.y)) and np.all(np.isfinite(on.jac))):
+            return self._decline("the new samples' propagation is not finite")
+        jac, sens = on.jac[1:], on.sensitivities[1:]
+        J = np.concatenate((self._J[m:], jac))
+        S = np.concatenate((self._S[m:], sens))
+        y0 = np.concatenate((self._y0[m:], on.y[1:] - jac @ theta))
+        z0 = np.concatenate((self._z0[m:], on.states[1:] - sens @ theta))
+        # the initial state at the new first sample: (theta, s) -> (theta, s')
+        D = np.eye(theta.size)
+        D[self._states] = S[0, :4, :]
+        try:
+            Dinv = np.linalg.inv(D)
+        except np.linalg.LinAlgError:
+            return self._decline("the state at the new first sample does not depend on the old one")
+        moved = theta.copy()
+        moved[self._states] = (z0[0] + S[0] @ theta)[:4]
+        Jm, Sm = J @ Dinv, S @ Dinv
+        y0, z0 = y0 + J @ theta - Jm @ moved, z0 + S @ theta - Sm @ moved
+        J, S = Jm, Sm
+        # the minimum of the linear models: one Gauss-Newton step, weighted by the last sigmas
+        inv = 1.0 / self.sigma
+        rows = (J * inv[None, :, None]).reshape(-1, theta.size)
+        r = ((data.y - y0 - J @ moved) * inv).ravel()
+        step = np.linalg.lstsq(rows, r, rcond=None)[0]
+        x = np.clip(moved + step, self._lo, self._hi)
+        y = y0 + J @ x
+        e = data.y - y
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):
+            return self._decline("the step is not finite")
+        sig = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), residual_floor(data.y))
+        warnings: list[str] = []
+        cov, cov_coloured = covariances(J, e, sig, self.names, warnings)
+        sigmas = np.sqrt(np.clip(np.diag(cov), 0, None))
+        c = self._coefficients
+        with np.errstate(divide="ignore", invalid="ignore"):
+            jump = np.abs(np.log(sigmas[c] / self._sigmas[c]))
+        if c and not np.all(jump <= np.log(SIGMA_JUMP)):
+            worst = c[int(np.nanargmax(np.where(np.isfinite(jump), jump, np.inf)))]
+            return self._decline(f"the sigma of {self.names[worst]} jumped from {self._sigmas[worst]:.3g} "
+                                 f"to {sigmas[worst]:.3g}")
+        fitted = with_estimates(self.params, x, cov, self._lo, self._hi, warnings)
+        states = z0 + S @ x
+        grid = (data.t, data.V, data.qbar, data.p)
+        self._commit(x, sig, sigmas, fitted, J, S, y0, z0, grid)
+        linear = Prediction(y, J, self.names, states, S)
+        lin = Linearisation(x.copy(), linear, grid, data.vehicle, self._held,
+                            solution=(x.copy(), Prediction(y, None, self.names, states)))
+        return FitResult(
+            model=self.model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
+            t=data.t, y=data.y, prediction=y, channels=channel_stats(data.y, e, sig),
+            converged=True, iterations=1, evaluations=1, cost=0.5 * float(np.sum((e / sig) ** 2)),
+            message=f"recursive update: {data.n - shared} new samples propagated",
+            passes=1, weighting=self.weighting, fit_seconds=time.perf_counter() - t0,
+            warnings=tuple(warnings), states=states[:, :4].copy(), linearisation=lin)

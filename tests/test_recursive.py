@@ -1,0 +1,121 @@
+"""Recursive sliding windows (estimator.recursive) against the exact window fits and the truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import estimator.recursive as recursive_module
+from estimator.errors import DataError
+from estimator.fit import fit, parameters_for, refit
+from estimator.model import Model
+from estimator.recursive import RecursiveWindows
+from estimator.vehicle import FlightData
+from helpers import decaying_flight, simulated
+
+N, STEP = 200, 20                     # 0.2 s windows every 20 ms at 1 kHz, as the pipeline benchmark
+NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
+TRUTH = {"Cm0": 0.002, "Cn0": -0.0015, "gyro_wn": 150.0, "gyro_zeta": 0.6}
+COEFFICIENTS = ("Cza", "Cma", "Cmq", "Cm0", "Cn0", "gyro_wn", "gyro_zeta")
+MODEL = Model(("trim", "gyro_dynamics"))
+
+
+def window(data: FlightData, k: int) -> FlightData:
+    s = slice(k * STEP, k * STEP + N)
+    return FlightData(data.t[s], data.y[s], data.V[s], data.qbar[s], data.p[s], data.vehicle)
+
+
+@pytest.fixture(scope="module")
+def chains():
+    """2.5 s of flight, the gyros lagging near the fast mode: the exact windows and the recursive ones."""
+    data, _, true = simulated(effects={"trim", "gyro_dynamics"}, params=TRUTH, duration=2.5,
+                              flight=decaying_flight(2.5), noise=NOISE, seed=11)
+    params = parameters_for(MODEL).fixed("Cy0").fixed("Cz0")
+    first = fit(MODEL, window(data, 0), params)
+    count = (data.n - N) // STEP + 1
+    exact, rec, declined = [first], [first], []
+    recursion = RecursiveWindows(first)
+    for k in range(1, count):
+        exact.append(refit(exact[-1], window(data, k), tol=1e-6, step_tol=0.05))
+        out = recursion.update(window(data, k))
+        if out is None:                    # the worker's answer: an exact fit, and start again from it
+            declined.append(recursion.declined)
+            out = refit(rec[-1], window(data, k), tol=1e-6, step_tol=0.05)
+            recursion = RecursiveWindows(out)
+        rec.append(out)
+    return data, true, exact[1:], rec[1:], declined
+
+
+def _table(results, what):
+    return np.array([[getattr(r, what)(n) for n in COEFFICIENTS] for r in results])
+
+
+def test_recursive_windows_agree_with_the_exact_fits_to_a_fraction_of_their_sigmas(chains):
+    _, _, exact, rec, declined = chains
+    assert len(rec) == 115 and declined == []
+    assert all(r.message == "recursive update: 20 new samples propagated" for r in rec)
+    d = (_table(rec, "value") - _table(exact, "value")) / _table(exact, "sigma")
+    rms, worst = np.sqrt(np.mean(d ** 2, axis=0)), np.max(np.abs(d), axis=0)
+    assert np.all(rms < 0.1), dict(zip(COEFFICIENTS, rms.round(3)))
+    assert np.all(worst < 0.5), dict(zip(COEFFICIENTS, worst.round(3)))
+    ratio = np.median(_table(rec, "sigma") / _table(exact, "sigma"), axis=0)
+    assert np.all(np.abs(ratio - 1.0) < 0.02), dict(zip(COEFFICIENTS, ratio.round(4)))
+
+
+def test_recursive_windows_recover_the_truth_and_fit_to_the_noise(chains):
+    _, true, _, rec, _ = chains
+    z = (_table(rec, "value") - np.array([true[n] for n in COEFFICIENTS])) / _table(rec, "sigma")
+    assert np.all(np.abs(z) < 4.5), np.abs(z).max(axis=0)
+    assert np.all(np.abs(z.mean(axis=0)) < 1.0), z.mean(axis=0)
+    for r in rec:    # the residuals of the linear models sit at the white noise that was added
+        ratio = np.array([r.channels[c].rms / NOISE[c] for c in ("q", "r", "ay", "az")])
+        assert np.all((ratio > 0.8) & (ratio < 1.2)), (r.t[0], ratio)
+        assert r.channels["q"].fit_percent > 95
+
+
+def test_an_update_propagates_only_the_new_samples_once(chains, monkeypatch):
+    data, _, _, rec, _ = chains
+    recursion = RecursiveWindows(rec[10])
+    sizes, others = [], []
+    real = recursive_module._predict_linear
+    monkeypatch.setattr(recursive_module, "_predict_linear",
+                        lambda model, pset, d, *a, **k: sizes.append(d.n) or real(model, pset, d, *a, **k))
+    monkeypatch.setattr(recursive_module, "predict", lambda *a, **k: others.append(1))
+    for k in range(12, 17):
+        out = recursion.update(window(data, k))
+        assert out is not None and out.samples == N
+    assert sizes == [STEP + 1] * 5 and others == []     # the last shared sample, then the new ones
+
+
+def test_an_update_that_cannot_follow_is_declined_and_changes_nothing(chains, monkeypatch):
+    data, _, _, rec, _ = chains
+    recursion = RecursiveWindows(rec[20])
+    before = recursion.theta.copy()
+    assert recursion.update(window(data, 21)) is None                    # the same first sample
+    assert "does not continue" in recursion.declined
+    assert recursion.update(window(data, 32)) is None                    # after the window's end
+    assert "does not continue" in recursion.declined
+    w = window(data, 22)
+    moved = FlightData(w.t, w.y, w.V * (1 + 1e-6), w.qbar, w.p, w.vehicle)
+    assert recursion.update(moved) is None and "flight conditions" in recursion.declined
+    monkeypatch.setattr(recursive_module, "SIGMA_JUMP", 1.0 + 1e-12)
+    assert recursion.update(w) is None and "jumped" in recursion.declined
+    assert np.array_equal(recursion.theta, before)
+    monkeypatch.undo()
+    out = recursion.update(w)                                            # and then it goes on
+    assert out is not None and recursion.declined is None
+    assert abs(out.value("Cma") - rec[21].value("Cma")) < 1e-9 * rec[21].sigma("Cma")    # as the chain has it
+
+
+def test_only_linear_undelayed_ml_fits_with_every_state_free_start_a_recursion(chains):
+    data, _, _, rec, _ = chains
+    assert RecursiveWindows.applies(rec[0])
+    w = window(data, 3)
+    fixed_state = fit(MODEL, w, parameters_for(MODEL).fixed("Cy0").fixed("Cz0").fixed("v0"))
+    weighted = fit(MODEL, w, parameters_for(MODEL).fixed("Cy0").fixed("Cz0"),
+                   weights={"q": 1.0, "r": 1.0, "ay": 1.0, "az": 1.0})
+    delayed = fit(Model(("gyro_delay",)), w, parameters_for(Model(("gyro_delay",))))
+    for result in (fixed_state, weighted, delayed):
+        assert not RecursiveWindows.applies(result)
+        with pytest.raises(DataError, match="cannot be continued recursively"):
+            RecursiveWindows(result)
