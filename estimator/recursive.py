@@ -176,7 +176,10 @@ class RecursiveWindows:
         rows = (J * inv[None, :, None]).reshape(-1, theta.size)
         r = ((data.y - y0 - J @ moved) * inv).ravel()
         step = np.linalg.lstsq(rows, r, rcond=None)[0]
-        x = np.clip(moved + step, self._lo, self._hi)
+        x = moved + step
+        out = (x <= self._lo) | (x >= self._hi)
+        if np.any(out):
+            return self._decline(f"the step reaches the bounds of {', '.join(np.array(self.names)[out])}")
         y = y0 + J @ x
         e = data.y - y
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):

@@ -105,6 +105,9 @@ class Settings:
                 raise SettingsError(f"{name} {v!r}: expected a positive number of seconds")
         if self.estimator not in ESTIMATORS:
             raise SettingsError(f"estimator {self.estimator!r}: expected one of {', '.join(ESTIMATORS)}")
+        if self.estimator == "recursive" and not self.step < self.window:
+            raise SettingsError(f"--estimator recursive updates each window from the one before: the windows must "
+                                f"overlap (--step {self.step:g} s < --window {self.window:g} s)")
         if not (math.isfinite(self.speed) and self.speed >= 0):
             raise SettingsError(f"speed {self.speed!r}: expected a finite number >= 0")
         for name in ("max_backlog", "history"):

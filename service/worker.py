@@ -207,6 +207,9 @@ class WindowWorker:
             raise DataError(f"window {window} s and step {step} s must be positive")
         if max_backlog < 1:
             raise DataError(f"max_backlog {max_backlog}: expected at least 1")
+        if estimator == "recursive" and not step < window:
+            raise DataError(f"the recursive estimator updates each window from the one before: the windows must "
+                            f"overlap (step {step} s < window {window} s)")
         self.vehicle = vehicle
         self.estimator = estimator
         self._recursion: RecursiveWindows | None = None    # the fit thread's own

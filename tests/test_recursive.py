@@ -102,6 +102,12 @@ def test_an_update_that_cannot_follow_is_declined_and_changes_nothing(chains, mo
     assert recursion.update(w) is None and "jumped" in recursion.declined
     assert np.array_equal(recursion.theta, before)
     monkeypatch.undo()
+    at = np.arange(before.size) == recursion.names.index("Cma")    # bounds just either side of Cma
+    monkeypatch.setattr(recursion, "_lo", np.where(at, before - 1e-12, recursion._lo))
+    monkeypatch.setattr(recursion, "_hi", np.where(at, before + 1e-12, recursion._hi))
+    assert recursion.update(w) is None and recursion.declined == "the step reaches the bounds of Cma"
+    assert np.array_equal(recursion.theta, before)
+    monkeypatch.undo()
     out = recursion.update(w)                                            # and then it goes on
     assert out is not None and recursion.declined is None
     assert abs(out.value("Cma") - rec[21].value("Cma")) < 1e-9 * rec[21].sigma("Cma")    # as the chain has it

@@ -110,6 +110,13 @@ def test_serve_on_a_port_that_cannot_be_opened(tmp_path, capsys):
     assert not (tmp_path / "out.mcap").exists()             # no file for a recording that never started
 
 
+def test_the_recursive_estimator_without_overlapping_windows_is_a_one_line_error(capsys):
+    assert main(["serve", "--replay", LONG_FLIGHT, "--estimator", "recursive", "--window", "0.5",
+                 "--step", "0.5"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the windows must overlap (--step 0.5 s < --window 0.5 s)" in err
+
+
 def test_serve_on_an_address_in_use(capsys):
     import socket
 
@@ -124,7 +131,7 @@ def test_serve_on_an_address_in_use(capsys):
 
 @pytest.mark.parametrize("argv", [["serve"], ["serve", "--replay", "a", "--serial", "b"],
                                   ["serve", "--replay", "a", "--window", "0"], ["serve", "--replay", "a", "--port", "x"],
-                                  ["demo", "--speed", "-1"]])
+                                  ["demo", "--speed", "-1"], ["serve", "--replay", "a", "--estimator", "kalman"]])
 def test_bad_command_lines_are_one_line_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)

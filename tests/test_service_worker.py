@@ -411,6 +411,8 @@ def test_a_declined_recursive_update_falls_back_to_an_exact_fit_and_says_why(fli
     assert sum("recursive update declined" in m and m.endswith("; refitted exactly") for m in events) == 50
     with pytest.raises(ValueError, match="estimator 'kalman': expected one of windows, recursive"):
         WindowWorker(setup(()), ROCKET, estimator="kalman")
+    with pytest.raises(ValueError, match="the windows must overlap"):
+        WindowWorker(setup(()), ROCKET, window=0.25, step=0.25, estimator="recursive")
 
 
 def test_a_model_the_recursion_cannot_take_is_fitted_exactly_and_said_so_once(flight):
