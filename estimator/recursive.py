@@ -35,8 +35,8 @@ import numpy as np
 from .covariance import covariances, with_estimates
 from .errors import DataError
 from .parameters import ParameterSet
-from .predict import Prediction, _predict_linear, predict
-from .results import FitResult, Linearisation, channel_stats
+from .predict import _predict_linear, predict
+from .results import FitResult, channel_stats
 from .rigid_body import STATE_NAMES
 from .slide import SAME_TIME
 from .start import residual_floor
@@ -199,13 +199,12 @@ class RecursiveWindows:
         states = z0 + S @ x
         grid = (data.t, data.V, data.qbar, data.p)
         self._commit(x, sig, sigmas, fitted, J, S, y0, z0, grid)
-        linear = Prediction(y, J, self.names, states, S)
-        lin = Linearisation(x.copy(), linear, grid, data.vehicle, self._held,
-                            solution=(x.copy(), Prediction(y, None, self.names, states)))
+        # no linearisation: its outputs are the linear models', not a propagation at x, so an exact
+        # refit from this result must not slide them on as if they were (estimator.slide)
         return FitResult(
             model=self.model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
             t=data.t, y=data.y, prediction=y, channels=channel_stats(data.y, e, sig),
             converged=True, iterations=1, evaluations=1, cost=0.5 * float(np.sum((e / sig) ** 2)),
             message=f"recursive update: {data.n - shared} new samples propagated",
             passes=1, weighting=self.weighting, fit_seconds=time.perf_counter() - t0,
-            warnings=tuple(warnings), states=states[:, :4].copy(), linearisation=lin)
+            warnings=tuple(warnings), states=states[:, :4].copy())

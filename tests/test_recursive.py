@@ -74,8 +74,8 @@ def test_recursive_windows_recover_the_truth_and_fit_to_the_noise(chains):
 
 
 def test_an_update_propagates_only_the_new_samples_once(chains, monkeypatch):
-    data, _, _, rec, _ = chains
-    recursion = RecursiveWindows(rec[10])
+    data, _, exact, _, _ = chains
+    recursion = RecursiveWindows(exact[10])                   # window 11, fitted exactly
     sizes, others = [], []
     real = recursive_module._predict_linear
     monkeypatch.setattr(recursive_module, "_predict_linear",
@@ -88,8 +88,8 @@ def test_an_update_propagates_only_the_new_samples_once(chains, monkeypatch):
 
 
 def test_an_update_that_cannot_follow_is_declined_and_changes_nothing(chains, monkeypatch):
-    data, _, _, rec, _ = chains
-    recursion = RecursiveWindows(rec[20])
+    data, _, exact, _, _ = chains
+    recursion = RecursiveWindows(exact[20])                   # window 21, fitted exactly
     before = recursion.theta.copy()
     assert recursion.update(window(data, 21)) is None                    # the same first sample
     assert "does not continue" in recursion.declined
@@ -110,12 +110,13 @@ def test_an_update_that_cannot_follow_is_declined_and_changes_nothing(chains, mo
     monkeypatch.undo()
     out = recursion.update(w)                                            # and then it goes on
     assert out is not None and recursion.declined is None
-    assert abs(out.value("Cma") - rec[21].value("Cma")) < 1e-9 * rec[21].sigma("Cma")    # as the chain has it
+    assert abs(out.value("Cma") - exact[21].value("Cma")) < 0.1 * exact[21].sigma("Cma")
 
 
 def test_only_linear_undelayed_ml_fits_with_every_state_free_start_a_recursion(chains):
-    data, _, _, rec, _ = chains
-    assert RecursiveWindows.applies(rec[0])
+    data, _, exact, rec, _ = chains
+    assert RecursiveWindows.applies(exact[0])
+    assert not RecursiveWindows.applies(rec[0])       # an update's outputs are linear models, not a propagation
     w = window(data, 3)
     fixed_state = fit(MODEL, w, parameters_for(MODEL).fixed("Cy0").fixed("Cz0").fixed("v0"))
     weighted = fit(MODEL, w, parameters_for(MODEL).fixed("Cy0").fixed("Cz0"),
