@@ -270,9 +270,11 @@ def test_the_recursive_estimator_end_to_end_over_a_pty_rest_and_rerun(tmp_path):
             windows_done(client, expected=30)             # 0 .. 0.999 s: windows at 0 .. 0.725 s complete
             ingest = get(client, "/ingest").json()["windows"]
             windows = get(client, "/coefficients").json()["windows"]
+            diagnosis = get(client, "/diagnosis", timeout=120).json()
     finally:
         line.close()
     assert (ingest["fitted"], ingest["cold"], ingest["recursive"], ingest["fallbacks"]) == (30, 1, 29, 0)
+    assert diagnosis["window"]["refitted"] is True and diagnosis["adequate"], diagnosis["summary"]
     assert [w["start"] for w in windows] == ["cold"] + ["recursive"] * 29
     for w in windows[1:]:
         assert w["message"] == "recursive update: 25 new samples propagated" and w["samples"] == 250

@@ -9,7 +9,7 @@ effect is missing" step, live; ``POST /model/effects`` is the "add it" step.
 import time
 
 from fastapi import APIRouter, Depends, HTTPException, Query
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from estimator.diagnosis import diagnose
 from estimator.errors import SpinfitError
@@ -45,7 +45,8 @@ class DiagnosisWindow(BaseModel):
     index: int
     t_start: float
     t_end: float
-    refitted: bool
+    refitted: bool = Field(description="the newest window was fitted again, exactly, for the current model "
+                                       "(after a model change, or after a recursive update)")
 
 
 class DiagnosisAnswer(BaseModel):
@@ -74,7 +75,8 @@ def get_diagnosis(pipeline: Pipeline = Depends(get_pipeline),
     model, _, _ = pipeline.worker.model_state()
     try:
         result = latest.fit
-        refitted = result.model.effects != model.effects
+        # a recursive update's outputs are linear models: the diagnosis compares exact fits
+        refitted = result.model.effects != model.effects or latest.start == "recursive"
         if refitted:
             result = fit(model, latest.data, parameters_for(model, result.parameters))
         deadline = None if budget is None else time.monotonic() + budget   # for the candidates only
