@@ -21,9 +21,10 @@ own solution, so where the model bends over the scatter of the estimates
 (poorly determined parameters late in a flight) the estimate differs from
 the exact window fit's by a fraction of its sigma; and the instruments carry
 what they integrated since the recording began instead of starting each
-window in steady state.  :class:`RecursiveWindows` measures its own misfit;
-the service's worker (:mod:`service.worker`) falls back to an exact window
-fit whenever it rises.
+window in steady state.  An update declines where it cannot be trusted (see
+:meth:`RecursiveWindows.update`), and the service's worker
+(:mod:`service.worker`) also fits a window exactly where the update's misfit
+rises; the recursion then starts again from that exact fit.
 """
 
 from __future__ import annotations
@@ -41,7 +42,6 @@ from .rigid_body import STATE_NAMES
 from .slide import SAME_TIME
 from .start import residual_floor
 from .vehicle import FlightData
-
 
 SIGMA_JUMP = 1.5
 """An update whose sigma of any coefficient differs from the previous window's by more than this
