@@ -483,16 +483,19 @@ class WindowWorker:
                     self._recursion = recursion
                     return updated, "recursive", None, m
                 fallback = f"recursive update's misfit {m:.3g} against {prev[1]:.3g} in the previous window"
-        out = self._fit_exact(model, template, keep, data, prev, floor)
+        fitted, start, abandoned, m = self._fit_exact(model, template, keep, data, prev, floor)
         if self.estimator == "recursive":
-            if RecursiveWindows.applies(out[0]):
-                self._recursion = RecursiveWindows(out[0])
+            if RecursiveWindows.applies(fitted):
+                try:                 # the exact fit stands even if the recursion cannot start from it
+                    self._recursion = RecursiveWindows(fitted)
+                except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError):
+                    self._recursion = None
             elif self._told != model:
                 self._told = model
                 self._emit("info", f"the model {model} cannot be updated recursively (a nonlinear or delayed "
                                    "model, an initial state held, or explicit weights): every window is fitted "
                                    "exactly")
-        return out if fallback is None or out[2] is not None else out[:2] + (fallback,) + out[3:]
+        return fitted, start, abandoned or fallback, m     # a warm start abandoned too: that is the news
 
     def _fit_exact(self, model: Model, template: ParameterSet, keep, data: FlightData, prev, floor):
         """Warm start from ``prev`` if it can, else a fresh fit; ``(fit, start, fallback, misfit)``."""
