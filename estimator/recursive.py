@@ -133,8 +133,10 @@ class RecursiveWindows:
         sensitivities); the window's estimate is then one Gauss-Newton step
         on the linear models of all its outputs, which is their minimum.
         Declined, and nothing changed, where the window does not continue
-        the current one, where the propagation or the step is not finite, or
-        where a coefficient's sigma jumps (:data:`SIGMA_JUMP`).
+        the current one (on its samples, in their conditions), where the
+        propagation or the step is not finite, where the step reaches a
+        parameter's bound, or where a coefficient's sigma jumps
+        (:data:`SIGMA_JUMP`).
         """
         t0 = time.perf_counter()
         self.declined = None

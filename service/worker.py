@@ -23,9 +23,10 @@ With ``estimator="recursive"`` a window after a fitted one is instead
 updated recursively (:class:`estimator.recursive.RecursiveWindows`): only
 its new samples are propagated, once.  A window that cannot be updated so
 (the first, one after a model change or a gap, a model the recursion does
-not take) or whose misfit rises beyond ``WARM_MISFIT_RATIO`` times the
-previous window's is fitted exactly, and the recursion starts again from
-that fit.
+not take, an update the recursion declines: see
+:meth:`estimator.recursive.RecursiveWindows.update`) or whose misfit rises
+beyond ``WARM_MISFIT_RATIO`` times the previous window's is fitted exactly,
+and the recursion starts again from that fit.
 """
 
 from __future__ import annotations
