@@ -35,7 +35,7 @@ def chains():
     count = (data.n - N) // STEP + 1
     exact, rec, declined = [first], [first], []
     recursion = RecursiveWindows(first)
-    for k in range(1, count):
+    for k in range(1, count):      # the exact windows as the service's worker fits them (its SLIDING_* tests)
         exact.append(refit(exact[-1], window(data, k), tol=1e-6, step_tol=0.05))
         out = recursion.update(window(data, k))
         if out is None:                    # the worker's answer: an exact fit, and start again from it
