@@ -43,6 +43,13 @@ from .slide import SAME_TIME
 from .start import residual_floor
 from .vehicle import FlightData
 
+CONDITIONS_RTOL = 1e-3
+"""Relative change of ``V``, ``qbar`` or ``p`` on a shared sample beyond which the window does not
+continue the previous one.  Live, a window's newest samples may lie up to one IMU interval past
+the newest flight-condition frame, their conditions held, and the next window interpolates
+them: a change of about 1e-4 at most (a flight's conditions change by a few percent a second),
+far too little to move the outputs, which the linear models keep."""
+
 SIGMA_JUMP = 1.5
 """An update whose sigma of any coefficient differs from the previous window's by more than this
 factor is declined.  Nine tenths of the samples are shared, so the sigmas move by about 10 % a
@@ -146,7 +153,7 @@ class RecursiveWindows:
                 or np.max(np.abs(self._t[m:] - data.t[:shared])) > SAME_TIME):
             return self._decline("the window does not continue the previous one on its samples")
         for old, new in zip((self._V, self._qbar, self._p), (data.V, data.qbar, data.p)):
-            if not (np.array_equal(old[m:], new[:shared]) or np.allclose(old[m:], new[:shared], rtol=1e-12)):
+            if not np.allclose(old[m:], new[:shared], rtol=CONDITIONS_RTOL, atol=0.0):
                 return self._decline("the flight conditions of the shared samples changed")
         theta = self.theta
         start = (self._z0[-1] + self._S[-1] @ theta, self._S[-1])

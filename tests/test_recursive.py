@@ -96,7 +96,7 @@ def test_an_update_that_cannot_follow_is_declined_and_changes_nothing(chains, mo
     assert recursion.update(window(data, 32)) is None                    # after the window's end
     assert "does not continue" in recursion.declined
     w = window(data, 22)
-    moved = FlightData(w.t, w.y, w.V * (1 + 1e-6), w.qbar, w.p, w.vehicle)
+    moved = FlightData(w.t, w.y, w.V * (1 + 1e-2), w.qbar, w.p, w.vehicle)
     assert recursion.update(moved) is None and "flight conditions" in recursion.declined
     monkeypatch.setattr(recursive_module, "SIGMA_JUMP", 1.0 + 1e-12)
     assert recursion.update(w) is None and "jumped" in recursion.declined
@@ -108,7 +108,9 @@ def test_an_update_that_cannot_follow_is_declined_and_changes_nothing(chains, mo
     assert recursion.update(w) is None and recursion.declined == "the step reaches the bounds of Cma"
     assert np.array_equal(recursion.theta, before)
     monkeypatch.undo()
-    out = recursion.update(w)                                            # and then it goes on
+    held = w.qbar.copy()         # the previous window's newest sample, its condition held live then,
+    held[N - STEP - 1] *= 1 + 1e-4          # is interpolated now
+    out = recursion.update(FlightData(w.t, w.y, w.V, held, w.p, w.vehicle))    # and then it goes on
     assert out is not None and recursion.declined is None
     assert abs(out.value("Cma") - exact[21].value("Cma")) < 0.1 * exact[21].sigma("Cma")
 
