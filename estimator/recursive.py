@@ -39,7 +39,7 @@ from .parameters import ParameterSet
 from .predict import _predict_linear, predict
 from .results import FitResult, channel_stats
 from .rigid_body import STATE_NAMES
-from .slide import SAME_TIME
+from .slide import same_conditions, shared_start, state_change_inverse
 from .start import residual_floor
 from .vehicle import FlightData
 
@@ -147,14 +147,12 @@ class RecursiveWindows:
         """
         t0 = time.perf_counter()
         self.declined = None
-        m = int(np.searchsorted(self._t, data.t[0] - SAME_TIME))
-        shared = self._t.size - m
-        if (data.vehicle != self._vehicle or m == 0 or shared < 2 or shared >= data.n
-                or np.max(np.abs(self._t[m:] - data.t[:shared])) > SAME_TIME):
+        m = shared_start(self._t, data) if data.vehicle == self._vehicle else None
+        if m is None:
             return self._decline("the window does not continue the previous one on its samples")
-        for old, new in zip((self._V, self._qbar, self._p), (data.V, data.qbar, data.p)):
-            if not np.allclose(old[m:], new[:shared], rtol=CONDITIONS_RTOL, atol=0.0):
-                return self._decline("the flight conditions of the shared samples changed")
+        if not same_conditions((self._V, self._qbar, self._p), data, m, rtol=CONDITIONS_RTOL):
+            return self._decline("the flight conditions of the shared samples changed")
+        shared = self._t.size - m
         theta = self.theta
         start = (self._z0[-1] + self._S[-1] @ theta, self._S[-1])
         tail = FlightData(data.t[shared - 1:], data.y[shared - 1:], data.V[shared - 1:],
@@ -169,11 +167,8 @@ class RecursiveWindows:
         y0 = np.concatenate((self._y0[m:], on.y[1:] - jac @ theta))
         z0 = np.concatenate((self._z0[m:], on.states[1:] - sens @ theta))
         # the initial state at the new first sample: (theta, s) -> (theta, s')
-        D = np.eye(theta.size)
-        D[self._states] = S[0, :4, :]
-        try:
-            Dinv = np.linalg.inv(D)
-        except np.linalg.LinAlgError:
+        Dinv = state_change_inverse(S[0], self._states)
+        if Dinv is None:
             return self._decline("the state at the new first sample does not depend on the old one")
         moved = theta.copy()
         moved[self._states] = (z0[0] + S[0] @ theta)[:4]

@@ -76,24 +76,14 @@ def slid(lin: Linearisation | None, model: Model, params: ParameterSet, data: Fl
             or any(n not in names for n in STATE_NAMES)
             or lin.vehicle != data.vehicle or lin.held != Linearisation.held_part(params)):
         return None
-    t_old = lin.grid[0]
-    m = int(np.searchsorted(t_old, data.t[0] - SAME_TIME))
-    shared = t_old.size - m
-    if m == 0 or shared < 2 or shared >= data.n:
+    m = shared_start(lin.grid[0], data)
+    # equal as a rule: the same interpolation
+    if m is None or not same_conditions(lin.grid[1:], data, m, rtol=1e-12):
         return None
-    if np.max(np.abs(t_old[m:] - data.t[:shared])) > SAME_TIME:
-        return None
-    new = (data.V, data.qbar, data.p)
-    if any(not (np.array_equal(a[m:], b[:shared]) or np.allclose(a[m:], b[:shared], rtol=1e-12, atol=0.0))
-           for a, b in zip(lin.grid[1:], new)):   # equal as a rule: the same interpolation
-        return None
-
+    shared = lin.grid[0].size - m
     states = [names.index(n) for n in STATE_NAMES]
-    D = np.eye(len(names))
-    D[states] = pred.sensitivities[m, :4, :]
-    try:
-        Dinv = np.linalg.inv(D)
-    except np.linalg.LinAlgError:
+    Dinv = state_change_inverse(pred.sensitivities[m], states)
+    if Dinv is None:
         return None
     theta = np.array(x_sol, dtype=float)
     theta[states] = sol.states[m, :4]
@@ -110,6 +100,39 @@ def slid(lin: Linearisation | None, model: Model, params: ParameterSet, data: Fl
     if not (np.all(np.isfinite(out.y)) and np.all(np.isfinite(out.jac))):
         return None
     return Linearisation(theta, out, (data.t, data.V, data.qbar, data.p), data.vehicle, lin.held)
+
+
+def shared_start(t_old: np.ndarray, data: FlightData) -> int | None:
+    """Where ``data`` starts on the earlier grid ``t_old``: the index of its first
+    sample, if it starts inside that grid on its samples, shares two of them at
+    least and ends after it; None otherwise."""
+    m = int(np.searchsorted(t_old, data.t[0] - SAME_TIME))
+    shared = t_old.size - m
+    if m == 0 or shared < 2 or shared >= data.n:
+        return None
+    if np.max(np.abs(t_old[m:] - data.t[:shared])) > SAME_TIME:
+        return None
+    return m
+
+
+def same_conditions(old, data: FlightData, m: int, rtol: float) -> bool:
+    """Whether the conditions ``old`` = ``(V, qbar, p)`` of the earlier grid, from its
+    sample ``m`` on, are ``data``'s on the samples they share, to ``rtol``."""
+    shared = old[0].size - m
+    return all(np.allclose(a[m:], b[:shared], rtol=rtol, atol=0.0)
+               for a, b in zip(old, (data.V, data.qbar, data.p)))
+
+
+def state_change_inverse(S_m: np.ndarray, states) -> np.ndarray | None:
+    """``inv(D)``, ``D = d(theta, s') / d(theta, s)`` with ``s'`` the state at a later
+    sample whose augmented sensitivities are ``S_m`` (nz, P): the identity but for
+    the ``states`` rows, ``S_m[:4]``.  None where ``s'`` does not determine ``s``."""
+    D = np.eye(S_m.shape[1])
+    D[states] = S_m[:4, :]
+    try:
+        return np.linalg.inv(D)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _reads(model: Model) -> np.ndarray:

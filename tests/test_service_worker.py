@@ -78,9 +78,11 @@ def test_series_median_interval_follows_the_newest_samples_through_growth_trims_
     assert s.median_interval() == pytest.approx(0.002)
 
 
-def fitted_worker(frames, **kw):
-    """A worker that has fitted every window of ``frames`` and stopped."""
-    w = make_worker(**kw)
+def fitted_worker(frames, effects=(), on_event=None, **kw):
+    """A worker that has fitted every window of ``frames`` and stopped; ``on_event`` hears its events."""
+    w = make_worker(effects, **kw)
+    if on_event is not None:
+        w.on_event(on_event)
     try:
         w.add_frames(frames)
         w.finish_input()
@@ -207,13 +209,7 @@ def test_a_warm_start_that_diverges_falls_back_to_a_fresh_fit(flight, monkeypatc
     _, frames, _ = flight
     real_refit = worker_module.refit
     monkeypatch.setattr(worker_module, "refit", lambda *a, **k: replace(real_refit(*a, **k), converged=False))
-    w = make_worker(max_backlog=100)
-    try:
-        w.add_frames(frames)
-        w.finish_input()
-        assert w.wait_idle(60)
-    finally:
-        w.stop()
+    w = fitted_worker(frames, max_backlog=100)
     results = w.results()
     assert all(r.start == "cold" for r in results)
     assert [r.fallback for r in results] == [None] + ["did not converge"] * 4
@@ -396,14 +392,8 @@ def test_a_declined_recursive_update_falls_back_to_an_exact_fit_and_says_why(fli
     _, frames, _ = flight
     monkeypatch.setattr(recursive_module, "SIGMA_JUMP", 1.0)     # every update declines
     events = []
-    w = make_worker(max_backlog=1000, window=0.25, step=0.025, estimator="recursive")
-    w.on_event(lambda level, msg: events.append(msg))
-    try:
-        w.add_frames(frames)
-        w.finish_input()
-        assert w.wait_idle(60)
-    finally:
-        w.stop()
+    w = fitted_worker(frames, on_event=lambda level, msg: events.append(msg), max_backlog=1000, window=0.25,
+                      step=0.025, estimator="recursive")
     results = w.results()
     assert [r.start for r in results] == ["cold"] + ["warm"] * 50
     assert all(r.fallback.startswith("recursive update declined: the sigma of ") for r in results[1:])
@@ -418,14 +408,8 @@ def test_a_declined_recursive_update_falls_back_to_an_exact_fit_and_says_why(fli
 def test_a_model_the_recursion_cannot_take_is_fitted_exactly_and_said_so_once(flight):
     _, frames, _ = flight
     events = []
-    w = make_worker(("gyro_delay",), max_backlog=100, window=0.5, step=0.25, estimator="recursive")
-    w.on_event(lambda level, msg: events.append((level, msg)))
-    try:
-        w.add_frames(frames)
-        w.finish_input()
-        assert w.wait_idle(60)
-    finally:
-        w.stop()
+    w = fitted_worker(frames, ("gyro_delay",), on_event=lambda level, msg: events.append((level, msg)),
+                      max_backlog=100, window=0.5, step=0.25, estimator="recursive")
     assert [r.start for r in w.results()] == ["cold"] + ["warm"] * 4
     told = [m for level, m in events if "cannot be updated recursively" in m]
     assert len(told) == 1 and "every window is fitted exactly" in told[0]
