@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import fft as sp_fft
 from scipy.linalg import toeplitz
 from scipy.signal import lfilter, lfiltic
@@ -75,7 +76,8 @@ def autocovariances(e: np.ndarray, lags: int) -> np.ndarray:
     """``(lags, C)``: biased sample autocovariances of each column of ``e`` (mean removed)."""
     d = e - e.mean(axis=0)
     n = d.shape[0]
-    return np.stack([np.einsum("nc,nc->c", d[:n - k], d[k:]) / n for k in range(lags)])
+    ahead = sliding_window_view(np.concatenate((d, np.zeros((lags - 1, d.shape[1])))), n, axis=0)  # (lags, C, n)
+    return np.einsum("kcn,nc->kc", ahead, d) / n
 
 
 def levinson(r, p: int):

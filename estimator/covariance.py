@@ -56,11 +56,17 @@ def with_estimates(params: ParameterSet, x: np.ndarray, cov: np.ndarray, lo, hi,
     """``params`` with the free values ``x`` and their sigmas from ``cov``; warns of values at a bound."""
     names = params.free_names
     sig_par = np.sqrt(np.clip(np.diag(cov), 0, None))
-    near = np.isclose(x, lo) | np.isclose(x, hi)
+    near = _near(x, lo) | _near(x, hi)
     at_bounds = [n for n, at in zip(names, near) if at]
     if at_bounds:
         warnings.append("at a bound: " + ", ".join(at_bounds))
-    return params.with_values(dict(zip(names, x))).with_sigmas(dict(zip(names, sig_par)))
+    return params.with_values(dict(zip(names, x)), dict(zip(names, sig_par)))
+
+
+def _near(x: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """``np.isclose(x, bound)`` for finite ``x``, without its cost per call."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(bound) & (np.abs(x - bound) <= 1e-8 + 1e-5 * np.abs(bound))
 
 
 def _pinv(A: np.ndarray, names) -> tuple[np.ndarray, list[str], np.ndarray]:

@@ -209,9 +209,12 @@ class ParameterSet(Mapping[str, Entry]):
                 f"({entry.declaration.unit})")
         return self._replace_entry(name, value=value).resolved()
 
-    def with_values(self, values: Mapping[str, float]) -> "ParameterSet":
-        """Set several values at once (each checked as in :meth:`with_value`)."""
+    def with_values(self, values: Mapping[str, float],
+                    sigmas: Mapping[str, float] | None = None) -> "ParameterSet":
+        """Set several values at once (each checked as in :meth:`with_value`), and the
+        ``sigmas`` of some of them in the same change."""
         entries = list(self.entries)
+        sigmas = sigmas or {}
         for k, v in values.items():
             if k not in self._index:
                 return self.with_value(k, v)          # raises with the list of names
@@ -225,7 +228,8 @@ class ParameterSet(Mapping[str, Entry]):
             if not lo <= v <= hi:
                 raise ParameterError(f"{k} = {v:g} is outside its bounds [{lo:g}, {hi:g}] "
                                      f"({e.declaration.unit})")
-            entries[self._index[k]] = Entry(e.declaration, v, e.free, e.tie, e.sigma)
+            sigma = float(sigmas[k]) if k in sigmas else e.sigma
+            entries[self._index[k]] = Entry(e.declaration, v, e.free, e.tie, sigma)
         return ParameterSet(tuple(entries)).resolved()
 
     def clipped(self, values: Mapping[str, float]) -> dict[str, float]:
@@ -253,15 +257,6 @@ class ParameterSet(Mapping[str, Entry]):
     def untied(self, name: str) -> "ParameterSet":
         """Release a tie, keeping the current value."""
         return self._replace_entry(name, tie=None) if self[name].tie is not None else self
-
-    def with_sigmas(self, sigmas: Mapping[str, float]) -> "ParameterSet":
-        entries = list(self.entries)
-        for k, s in sigmas.items():
-            if k not in self._index:
-                return self._replace_entry(k, sigma=float(s))     # raises with the list of names
-            e = entries[self._index[k]]
-            entries[self._index[k]] = Entry(e.declaration, e.value, e.free, e.tie, float(s))
-        return ParameterSet(tuple(entries)).resolved()
 
     def merged(self, other: "ParameterSet") -> "ParameterSet":
         """Take values (not status) from ``other`` for the names both have."""

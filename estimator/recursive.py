@@ -32,6 +32,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.linalg import lstsq
 
 from .covariance import covariances, with_estimates
 from .errors import DataError
@@ -155,8 +156,7 @@ class RecursiveWindows:
         shared = self._t.size - m
         theta = self.theta
         start = (self._z0[-1] + self._S[-1] @ theta, self._S[-1])
-        tail = FlightData(data.t[shared - 1:], data.y[shared - 1:], data.V[shared - 1:],
-                          data.qbar[shared - 1:], data.p[shared - 1:], data.vehicle)
+        tail = data.samples_from(shared - 1)
         with np.errstate(over="ignore", invalid="ignore"):
             on, _ = _predict_linear(self.model, self.params, tail, theta, True, start=start)
         if not (np.all(np.isfinite(on.y)) and np.all(np.isfinite(on.jac))):
@@ -179,7 +179,7 @@ class RecursiveWindows:
         inv = 1.0 / self.sigma
         rows = (J * inv[None, :, None]).reshape(-1, theta.size)
         r = ((data.y - y0 - J @ moved) * inv).ravel()
-        step = np.linalg.lstsq(rows, r, rcond=None)[0]
+        step = lstsq(rows, r, check_finite=False, lapack_driver="gelsy")[0]   # QR with pivoting
         x = moved + step
         out = (x <= self._lo) | (x >= self._hi)
         if np.any(out):

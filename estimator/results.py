@@ -31,12 +31,13 @@ class ChannelStats:
 
 
 def channel_stats(y: np.ndarray, e: np.ndarray, sigma) -> dict[str, ChannelStats]:
-    out = {}
-    for c, name in enumerate(CHANNELS):
-        dev = np.linalg.norm(y[:, c] - y[:, c].mean())
-        fit = 100.0 * (1.0 - np.linalg.norm(e[:, c]) / dev) if dev > 0 else float("nan")
-        out[name] = ChannelStats(float(np.sqrt(np.mean(e[:, c] ** 2))), float(fit), float(sigma[c]))
-    return out
+    d = y - y.mean(axis=0)
+    dev = np.sqrt(np.einsum("nc,nc->c", d, d))
+    err = np.sqrt(np.einsum("nc,nc->c", e, e))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fit = np.where(dev > 0, 100.0 * (1.0 - err / dev), np.nan)
+    rms = np.sqrt(np.mean(e ** 2, axis=0))
+    return {name: ChannelStats(float(rms[c]), float(fit[c]), float(sigma[c])) for c, name in enumerate(CHANNELS)}
 
 
 @dataclass(frozen=True)
@@ -189,12 +190,14 @@ class FitResult:
     def to_dict(self) -> dict:
         """The ``spinfit fit --json`` object."""
         params = {}
+        free = self.free_names
+        coloured = dict(zip(free, np.sqrt(np.maximum(np.diag(self.covariance_coloured), 0.0)).tolist()))
         for e in self.parameters.entries:
             params[e.name] = {
                 "value": e.value,
                 "sigma": e.sigma,
-                "free": e.name in self.free_names,
-                "sigma_coloured": self.sigma_coloured(e.name),
+                "free": e.name in coloured,
+                "sigma_coloured": coloured.get(e.name),
                 "unit": e.declaration.unit,
             }
             if e.tie is not None:
@@ -215,7 +218,7 @@ class FitResult:
             "samples": self.samples,
             "span": [float(self.t[0]), float(self.t[-1])],
             "correlation": {"names": list(self.free_names),
-                            "matrix": [[round(float(v), 6) for v in row] for row in corr]},
+                            "matrix": np.round(corr, 6).tolist()},
             "fit_seconds": self.fit_seconds,
             "warnings": list(self.warnings),
         }

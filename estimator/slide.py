@@ -92,8 +92,7 @@ def slid(lin: Linearisation | None, model: Model, params: ParameterSet, data: Fl
     y = sol.y[m:] + dz @ _reads(model)
     jac = pred.jac[m:] @ Dinv
     S = pred.sensitivities[m:] @ Dinv
-    tail = FlightData(data.t[shared - 1:], data.y[shared - 1:], data.V[shared - 1:],
-                      data.qbar[shared - 1:], data.p[shared - 1:], data.vehicle)
+    tail = data.samples_from(shared - 1)
     on, _ = _predict_linear(model, params, tail, theta, True, start=(z[-1], S[-1]))
     out = Prediction(np.concatenate((y, on.y[1:])), np.concatenate((jac, on.jac[1:])), names,
                      np.concatenate((z, on.states[1:])), np.concatenate((S, on.sensitivities[1:])))
@@ -119,7 +118,8 @@ def same_conditions(old, data: FlightData, m: int, rtol: float) -> bool:
     """Whether the conditions ``old`` = ``(V, qbar, p)`` of the earlier grid, from its
     sample ``m`` on, are ``data``'s on the samples they share, to ``rtol``."""
     shared = old[0].size - m
-    return all(np.allclose(a[m:], b[:shared], rtol=rtol, atol=0.0)
+    # np.allclose(a, b, rtol, atol=0) for finite conditions, without its cost per call
+    return all(bool(np.all(np.abs(a[m:] - b[:shared]) <= rtol * np.abs(b[:shared])))
                for a, b in zip(old, (data.V, data.qbar, data.p)))
 
 

@@ -42,11 +42,8 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
         return np.zeros(y.shape[1])
     d4 = np.diff(y, n=4, axis=0)
     mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0) * 1.4826
-    out = np.empty(y.shape[1])
-    for c in range(y.shape[1]):
-        keep = np.abs(d4[:, c]) <= 5 * mad[c] if mad[c] > 0 else slice(None)
-        out[c] = np.sqrt(np.mean(d4[keep, c] ** 2) / 70.0)
-    return out
+    keep = (np.abs(d4) <= 5 * mad) | (mad <= 0)
+    return np.sqrt(np.sum(np.where(keep, d4 ** 2, 0.0), axis=0) / keep.sum(axis=0) / 70.0)
 
 
 def residual_floor(y: np.ndarray) -> np.ndarray:

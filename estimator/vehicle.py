@@ -183,5 +183,16 @@ class FlightData:
         return FlightData(self.t[keep], self.y[keep], self.V[keep], self.qbar[keep],
                           self.p[keep], self.vehicle)
 
+    def samples_from(self, i: int) -> "FlightData":
+        """The samples from index ``i`` on (at least 2): views of these, which were
+        checked when they were made, so they are not checked again."""
+        if not 0 <= i <= self.n - 2:
+            raise DataError(f"samples from index {i} of {self.n}: fewer than 2")
+        out = object.__new__(FlightData)
+        for k in ("t", "y", "V", "qbar", "p"):
+            object.__setattr__(out, k, getattr(self, k)[i:])
+        object.__setattr__(out, "vehicle", self.vehicle)
+        return out
+
     def with_y(self, y: np.ndarray) -> "FlightData":
         return FlightData(self.t, y, self.V, self.qbar, self.p, self.vehicle)

@@ -90,8 +90,8 @@ def finite(obj):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
         return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
+    if isinstance(obj, (list, tuple)):      # finite plain floats (most of a result) taken as they are
+        return [v if type(v) is float and math.isfinite(v) else finite(v) for v in obj]
     return obj
 
 
