@@ -114,6 +114,22 @@ def ar_order(r: np.ndarray, n: int) -> int:
     return scores.index(min(scores)) if scores else 0
 
 
+def ar_orders(r: np.ndarray, n: int) -> np.ndarray:
+    """:func:`ar_order` of every column of ``r`` (lags, C) at once.  The innovation variances
+    of the orders ``0..p`` are the squared diagonal of the Cholesky factor of the Toeplitz
+    matrix of ``r`` (each its Schur complement); where a matrix is not positive definite
+    (no stationary process of every order), the columns go through :func:`levinson`."""
+    lags = r.shape[0]
+    T = r.T[:, np.abs(np.subtract.outer(np.arange(lags), np.arange(lags)))]    # (C, lags, lags)
+    try:
+        v = np.diagonal(np.linalg.cholesky(T), axis1=1, axis2=2) ** 2
+    except np.linalg.LinAlgError:
+        v = None
+    if v is None or not np.all(v > 0):
+        return np.array([ar_order(r[:, c], n) for c in range(r.shape[1])])
+    return np.argmin(n * np.log(v) + np.arange(lags) * math.log(n), axis=1)
+
+
 def ar_autocovariance(r: np.ndarray, a: np.ndarray, n: int) -> np.ndarray:
     """Lags ``0..n-1`` of the autocovariance whose first ``p + 1`` lags are ``r`` and
     which follows the ``AR(p)`` recursion ``R(k) = sum a_i R(k - i)`` beyond them."""
@@ -261,7 +277,7 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray,
     if Aplus is None:
         Aplus = information_inverse((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))[0]
     first = autocovariances(e, min(MAX_ORDER, N // 10) + 1)          # (lags, C)
-    orders = np.array([ar_order(first[:, c], N) for c in range(C)])
+    orders = ar_orders(first, N)
     lags = int(orders.max()) + 1
     seen = first[:lags]
     if lags == 1:                         # white residuals on every channel: a linear system

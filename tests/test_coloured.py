@@ -220,3 +220,22 @@ def test_a_window_of_few_correlation_times_is_flagged_and_stays_bounded():
         assert np.all((out.variances > 0) & (out.variances <= coloured.MAX_GAIN * e.var(axis=0) * (1 + 1e-12)))
         assert out.approximate == any("coloured sigmas approximate" in w for w in r.warnings)
     assert flagged >= 4
+
+
+def test_orders_of_all_channels_at_once_are_levinsons():
+    """The Cholesky factor's diagonal gives the same BIC orders as Levinson-Durbin per
+    channel, on short and long records of several orders; a channel without noise (no
+    positive definite Toeplitz matrix) sends every channel through Levinson-Durbin."""
+    rng = np.random.default_rng(3)
+    picked = set()
+    for trial in range(60):
+        n = int(rng.integers(40, 800))
+        e = np.column_stack([ar_noise((n, 1), [1.0], tuple(rng.uniform(-0.3, 0.3, size=k)), seed=trial * 4 + k)[:, 0]
+                             for k in range(4)])
+        if trial % 10 == 0:
+            e[:, 2] = 0.0
+        r = coloured.autocovariances(e, min(coloured.MAX_ORDER, n // 10) + 1)
+        each = [coloured.ar_order(r[:, c], n) for c in range(4)]
+        assert coloured.ar_orders(r, n).tolist() == each
+        picked |= set(each)
+    assert {0, 1, 2} <= picked          # the orders BIC picks are not all the same
