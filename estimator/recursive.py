@@ -40,7 +40,7 @@ from .parameters import ParameterSet
 from .predict import _predict_linear, predict
 from .results import FitResult, channel_stats
 from .rigid_body import STATE_NAMES
-from .slide import same_conditions, shared_start, state_change_inverse
+from .slide import same_conditions, shared_start, stack_times, state_change_inverse
 from .start import residual_floor
 from .vehicle import FlightData
 
@@ -164,27 +164,28 @@ class RecursiveWindows:
         jac, sens = on.jac[1:], on.sensitivities[1:]
         J = np.concatenate((self._J[m:], jac))
         S = np.concatenate((self._S[m:], sens))
-        y0 = np.concatenate((self._y0[m:], on.y[1:] - jac @ theta))
-        z0 = np.concatenate((self._z0[m:], on.states[1:] - sens @ theta))
+        y0 = np.concatenate((self._y0[m:], on.y[1:] - stack_times(jac, theta)))
+        z0 = np.concatenate((self._z0[m:], on.states[1:] - stack_times(sens, theta)))
         # the initial state at the new first sample: (theta, s) -> (theta, s')
         Dinv = state_change_inverse(S[0], self._states)
         if Dinv is None:
             return self._decline("the state at the new first sample does not depend on the old one")
         moved = theta.copy()
         moved[self._states] = (z0[0] + S[0] @ theta)[:4]
-        Jm, Sm = J @ Dinv, S @ Dinv
-        y0, z0 = y0 + J @ theta - Jm @ moved, z0 + S @ theta - Sm @ moved
+        Jm, Sm = stack_times(J, Dinv), stack_times(S, Dinv)
+        y0 = y0 + stack_times(J, theta) - stack_times(Jm, moved)
+        z0 = z0 + stack_times(S, theta) - stack_times(Sm, moved)
         J, S = Jm, Sm
         # the minimum of the linear models: one Gauss-Newton step, weighted by the last sigmas
         inv = 1.0 / self.sigma
         rows = (J * inv[None, :, None]).reshape(-1, theta.size)
-        r = ((data.y - y0 - J @ moved) * inv).ravel()
+        r = ((data.y - y0 - stack_times(J, moved)) * inv).ravel()
         step = lstsq(rows, r, check_finite=False, lapack_driver="gelsy")[0]   # QR with pivoting
         x = moved + step
         out = (x <= self._lo) | (x >= self._hi)
         if np.any(out):
             return self._decline(f"the step reaches the bounds of {', '.join(np.array(self.names)[out])}")
-        y = y0 + J @ x
+        y = y0 + stack_times(J, x)
         e = data.y - y
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):
             return self._decline("the step is not finite")
@@ -200,7 +201,7 @@ class RecursiveWindows:
             return self._decline(f"the sigma of {self.names[worst]} jumped from {self._sigmas[worst]:.3g} "
                                  f"to {sigmas[worst]:.3g}")
         fitted = with_estimates(self.params, x, cov, self._lo, self._hi, warnings)
-        states = z0 + S @ x
+        states = z0 + stack_times(S, x)
         grid = (data.t, data.V, data.qbar, data.p)
         self._commit(x, sig, sigmas, fitted, J, S, y0, z0, grid)
         # no linearisation: its outputs are the linear models', not a propagation at x, so an exact

@@ -90,8 +90,8 @@ def slid(lin: Linearisation | None, model: Model, params: ParameterSet, data: Fl
     dz = _transient(model, params, theta, data, sol.states[m], shared)
     z = sol.states[m:] + dz
     y = sol.y[m:] + dz @ _reads(model)
-    jac = pred.jac[m:] @ Dinv
-    S = pred.sensitivities[m:] @ Dinv
+    jac = stack_times(pred.jac[m:], Dinv)
+    S = stack_times(pred.sensitivities[m:], Dinv)
     tail = data.samples_from(shared - 1)
     on, _ = _predict_linear(model, params, tail, theta, True, start=(z[-1], S[-1]))
     out = Prediction(np.concatenate((y, on.y[1:])), np.concatenate((jac, on.jac[1:])), names,
@@ -133,6 +133,13 @@ def state_change_inverse(S_m: np.ndarray, states) -> np.ndarray | None:
         return np.linalg.inv(D)
     except np.linalg.LinAlgError:
         return None
+
+
+
+def stack_times(X: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``X @ v`` for a stack ``X`` (..., P) of sensitivities and ``v`` (P,) or (P, K): one
+    product of the stack as a matrix, not one per sample."""
+    return (X.reshape(-1, X.shape[-1]) @ v).reshape(X.shape[:-1] + v.shape[1:])
 
 
 def _reads(model: Model) -> np.ndarray:

@@ -149,7 +149,8 @@ class FlightData:
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "y", y)
         for k in ("V", "qbar", "p"):
-            a = np.broadcast_to(np.asarray(getattr(self, k), dtype=float), (n,)).copy()
+            a = np.asarray(getattr(self, k), dtype=float)
+            a = a.copy() if a.shape == (n,) else np.broadcast_to(a, (n,)).copy()
             if not np.all(np.isfinite(a)):
                 raise DataError(f"flight condition {k} contains non-finite values")
             object.__setattr__(self, k, a)

@@ -84,14 +84,20 @@ class WindowResultModel(BaseModel):
     warnings: list[str]
 
 
+_PLAIN = (str, int, bool, type(None))
+
+
 def finite(obj):
     """``obj`` with every non-finite float replaced by ``None`` (JSON has no NaN)."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
+    # plain items (most of a result) are taken as they are, without a call each
     if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):      # finite plain floats (most of a result) taken as they are
-        return [v if type(v) is float and math.isfinite(v) else finite(v) for v in obj]
+        return {k: v if type(v) in _PLAIN or (type(v) is float and math.isfinite(v)) else finite(v)
+                for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [v if type(v) in _PLAIN or (type(v) is float and math.isfinite(v)) else finite(v)
+                for v in obj]
     return obj
 
 
