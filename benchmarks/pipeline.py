@@ -9,9 +9,10 @@ processed per second of wall time, and the per-window fit time.
 ``--breakdown`` runs the worker alone on the same flight (its own thread, no
 ingest thread, REST or Rerun) and prints where its CPU time goes per window,
 with timers around the calls (``time.thread_time``), and what a prediction
-costs before it touches a sample and per sample.
+costs before it touches a sample and per sample; with ``--estimator recursive``
+where the recursive updates' time goes.
 
-Run: ``python benchmarks/pipeline.py [--window 0.2] [--step 0.02] [--breakdown]``
+Run: ``python benchmarks/pipeline.py [--window 0.2] [--step 0.02] [--estimator recursive] [--breakdown]``
 """
 
 from __future__ import annotations
@@ -222,6 +223,54 @@ def breakdown(window: float, step: float):
               + f"; fit: {fixed * 1e3:.2f} ms + {slope * 1e6:.1f} us a sample")
 
 
+def recursive_breakdown(window: float, step: float):
+    """The recursive worker alone: its CPU per window by part (timers around the calls)."""
+    import estimator.recursive as recursive_module
+    import estimator.results as results_module
+    import service.worker as worker_module
+
+    print(f"machine: {machine()}")
+    with tempfile.TemporaryDirectory() as d:
+        sc, rec_path = write_flight(d)
+        rec = read_recording(str(rec_path))
+    timers = Timers()
+    parts = [(recursive_module, "_predict_linear", "propagation of the new samples"),
+             (recursive_module, "covariances", "covariances (plain and coloured)"),
+             (recursive_module, "with_estimates", "parameter set with the estimates"),
+             (recursive_module, "channel_stats", "channel statistics"),
+             (recursive_module, "lstsq", "the step (least squares)"),
+             (worker_module, "noise_floor", "the worker's noise floor (misfit test)"),
+             (results_module.FitResult, "to_dict", "REST summary"),
+             (worker_module, "finite", "REST summary's NaN pass")]
+    for owner, name, key in parts:
+        timers.wrap(owner, name, key)
+    timers.wrap(recursive_module.RecursiveWindows, "update", "update")
+    timers.wrap(WindowWorker, "_fit_exact", "exact fits (first window, fallbacks)", mute=True)
+    timers.wrap(WindowWorker, "_do", "worker")
+    timers.wrap(WindowWorker, "_take_job", "window data (copied out, conditions interpolated)")
+    worker, _ = worker_alone(rec, window, step, estimator="recursive")
+    n = worker.stats()["fitted"]
+    sec = timers.seconds
+    inside = sum(sec[k] for _, _, k in parts[:5])
+    outside = sum(sec[k] for _, _, k in parts[5:])
+    rows = [(k, sec[k]) for _, _, k in parts[:5]]
+    rows.append(("rest of the update (linear models, change of variables, result)", sec["update"] - inside))
+    rows += [(k, sec[k]) for _, _, k in parts[5:]]
+    exact = "exact fits (first window, fallbacks)"
+    data = "window data (copied out, conditions interpolated)"
+    rows += [(exact, sec[exact]), (data, sec[data]),
+             ("rest of the worker (result, REST state, listeners)",
+              sec["worker"] - sec["update"] - outside - sec[exact])]
+    total = sec["worker"] + sec[data]
+    stats = worker.stats()
+    print(f"recursive worker alone: {n} windows of {window} s every {step * 1e3:.0f} ms ({stats['recursive']} "
+          f"updated), {total:.2f} s of CPU, {total / n * 1e3:.2f} ms a window "
+          f"({sc.duration_s / total:.2f} s of flight per CPU second)")
+    print("  (timers and their differences: they add up to the total by construction)")
+    for name, seconds in rows:
+        print(f"  {name:<66s} {seconds / n * 1e3:6.3f} ms a window")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--window", type=float, default=0.2)
@@ -231,4 +280,7 @@ if __name__ == "__main__":
     ap.add_argument("--breakdown", action="store_true",
                     help="the worker alone: its CPU per window by part, and a prediction's cost")
     a = ap.parse_args()
-    breakdown(a.window, a.step) if a.breakdown else main(a.window, a.step, a.estimator)
+    if a.breakdown:
+        (recursive_breakdown if a.estimator == "recursive" else breakdown)(a.window, a.step)
+    else:
+        main(a.window, a.step, a.estimator)
