@@ -64,10 +64,11 @@ def write_flight(directory: str, seed: int = 1) -> tuple[Scenario, Path]:
     return sc, rec_path
 
 
-def worker_alone(rec, window: float, step: float, estimator: str = "windows") -> tuple[WindowWorker, float]:
-    """Every window of the recording ``rec`` fitted by a worker alone (its own thread; no ingest
-    thread, REST or Rerun); returns the stopped worker and the wall seconds it took."""
-    frames = list(recording_frames(rec))
+def worker_alone(rec, window: float, step: float, estimator: str = "windows",
+                 until: float | None = None) -> tuple[WindowWorker, float]:
+    """Every window of the recording ``rec`` (up to ``until`` s) fitted by a worker alone (its own
+    thread; no ingest thread, REST or Rerun); returns the stopped worker and the wall seconds it took."""
+    frames = [f for f in recording_frames(rec) if until is None or f.t_us <= until * 1e6]
     instruments = rec.instruments()
     worker = WindowWorker(setup(EFFECTS, list(FIX), instruments=instruments), rec.vehicle(), window=window,
                           step=step, instruments=instruments, max_backlog=10 ** 6, history=10 ** 6,
@@ -223,6 +224,22 @@ def breakdown(window: float, step: float):
               + f"; fit: {fixed * 1e3:.2f} ms + {slope * 1e6:.1f} us a sample")
 
 
+def count_windows(n: int, window: float, step: float, estimator: str):
+    """The worker alone on the first ``n`` windows, to count instructions under valgrind::
+
+        valgrind --tool=cachegrind --cache-sim=no python benchmarks/pipeline.py --count-windows 151
+
+    and once more with ``--count-windows 1``: the difference over 150 is a window's count (the
+    interpreter's start, the simulated flight and the first, cold fit are in both)."""
+    with tempfile.TemporaryDirectory() as d:
+        sc, rec_path = write_flight(d)
+        rec = read_recording(str(rec_path))
+    t0 = time.process_time()
+    worker, _ = worker_alone(rec, window, step, estimator, until=window + (n - 1) * step + 1e-3)
+    stats = worker.stats()
+    print(f"{stats['fitted']} windows fitted ({estimator}), {time.process_time() - t0:.2f} s of CPU")
+
+
 def recursive_breakdown(window: float, step: float):
     """The recursive worker alone: its CPU per window by part (timers around the calls)."""
     import estimator.recursive as recursive_module
@@ -279,8 +296,12 @@ if __name__ == "__main__":
                     help="exact window fits (default) or recursive updates")
     ap.add_argument("--breakdown", action="store_true",
                     help="the worker alone: its CPU per window by part, and a prediction's cost")
+    ap.add_argument("--count-windows", type=int, metavar="N",
+                    help="the worker alone on the first N windows (for an instruction count under valgrind)")
     a = ap.parse_args()
-    if a.breakdown:
+    if a.count_windows:
+        count_windows(a.count_windows, a.window, a.step, a.estimator)
+    elif a.breakdown:
         (recursive_breakdown if a.estimator == "recursive" else breakdown)(a.window, a.step)
     else:
         main(a.window, a.step, a.estimator)
