@@ -99,3 +99,27 @@ def test_bounds_vector_matches_free_names():
     lo, hi = ps.bounds()
     i = ps.free_names.index("gyro_delay")
     assert lo[i] == 0.0 and np.isinf(lo[0]) and len(lo) == len(ps.free_names)
+
+
+def test_values_and_sigmas_in_one_change_reach_the_ties():
+    """Values and sigmas set together are what setting them one after the other gives; a tied
+    parameter follows its source's value and sigma; a value outside its bounds is refused."""
+    ps = Model(["trim"]).default_parameters()
+    src = next(e.tie.source for e in ps.entries if e.tie is not None)
+    tied = next(e.name for e in ps.entries if e.tie is not None and e.tie.source == src)
+    factor = ps[tied].tie.factor
+    out = ps.with_values({src: -3.0, "Cm0": 0.001}, {src: 0.25, "Cm0": 1e-4})
+    assert (out[src].value, out[src].sigma, out["Cm0"].sigma) == (-3.0, 0.25, 1e-4)
+    assert out[tied].value == factor * -3.0 and out[tied].sigma == abs(factor) * 0.25
+    assert out.with_values({src: -3.0}).entries == out.entries        # without sigmas: kept
+    lo, hi = ps[src].declaration.bounds
+    with pytest.raises(ParameterError, match="outside its bounds"):
+        ps.with_values({src: hi + abs(hi) + 1.0}, {src: 0.1})
+
+
+def test_near_a_bound_is_isclose():
+    from estimator.covariance import _near
+
+    x = np.array([1.0, 1.0 + 1e-9, 1.0 + 1e-3, -5.0, 0.0, 1e-9])
+    for bound in (np.ones(6), np.full(6, -np.inf), np.full(6, np.inf), np.array([1, 1, 1, -5, 0, 0.0])):
+        np.testing.assert_array_equal(_near(x, bound), np.isclose(x, bound))

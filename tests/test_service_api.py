@@ -152,3 +152,16 @@ def test_before_any_window_latest_is_404_and_nothing_is_500():
             assert get(c, "/ingest").json()["samples"]["last_t"] is None
     finally:
         line.close()
+
+
+def test_the_summary_has_no_nan_and_keeps_everything_else():
+    """JSON has no NaN: non-finite floats (plain or numpy) become null at any depth; other
+    items, and numpy floats that are finite, are kept."""
+    import numpy as np
+
+    from service.result_model import finite
+
+    doc = {"a": float("nan"), "b": [1.0, float("inf"), np.float64("nan"), (2, None, "x", np.float64(2.5))],
+           "c": {"d": np.float64(3.0), "e": True, "f": -float("inf")}, "g": "text"}
+    assert finite(doc) == {"a": None, "b": [1.0, None, None, [2, None, "x", 2.5]],
+                           "c": {"d": 3.0, "e": True, "f": None}, "g": "text"}

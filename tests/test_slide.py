@@ -221,3 +221,26 @@ def test_the_instrument_transient_is_the_matrix_exponential_and_never_overflows(
             warnings.simplefilter("error")
             E = _decay(wn, zeta, tau)
         np.testing.assert_allclose(E, [expm(A * t) for t in tau], rtol=0, atol=1e-11)
+
+
+def test_samples_from_and_stack_times(flight):
+    """A window's tail is the window's samples from an index on, its data as they are; too
+    short a tail is a DataError.  A stack of sensitivities times a matrix or a vector as one
+    product equals the product per sample."""
+    from estimator.errors import DataError
+    from estimator.slide import stack_times
+
+    data, _ = flight
+    tail = data.samples_from(data.n - 5)
+    assert tail.n == 5 and tail.vehicle == data.vehicle
+    for k in ("t", "y", "V", "qbar", "p"):
+        np.testing.assert_array_equal(getattr(tail, k), getattr(data, k)[data.n - 5:])
+    assert not tail.constant_conditions and tail.uniform_sampling
+    for bad in (data.n - 1, -1):
+        with pytest.raises(DataError, match="fewer than 2"):
+            data.samples_from(bad)
+    rng = np.random.default_rng(0)
+    X, D, v = rng.normal(size=(30, 4, 7)), rng.normal(size=(7, 7)), rng.normal(size=7)
+    np.testing.assert_allclose(stack_times(X, D), X @ D, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(stack_times(X, v), X @ v, rtol=1e-13, atol=1e-13)
+    assert stack_times(X, D).shape == (30, 4, 7) and stack_times(X, v).shape == (30, 4)
