@@ -299,6 +299,8 @@ if __name__ == "__main__":
     ap.add_argument("--count-windows", type=int, metavar="N",
                     help="the worker alone on the first N windows (for an instruction count under valgrind)")
     a = ap.parse_args()
+    if a.count_windows is not None and a.count_windows < 1:
+        ap.error(f"--count-windows must be at least 1, not {a.count_windows}")
     if a.count_windows:
         count_windows(a.count_windows, a.window, a.step, a.estimator)
     elif a.breakdown:
