@@ -135,7 +135,6 @@ def state_change_inverse(S_m: np.ndarray, states) -> np.ndarray | None:
         return None
 
 
-
 def stack_times(X: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``X @ v`` for a stack ``X`` (..., P) of sensitivities and ``v`` (P,) or (P, K): one
     product of the stack as a matrix, not one per sample."""
