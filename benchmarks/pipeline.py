@@ -64,6 +64,13 @@ def write_flight(directory: str, seed: int = 1) -> tuple[Scenario, Path]:
     return sc, rec_path
 
 
+def flight_recording(seed: int = 1):
+    """The benchmark's flight, written and read back: ``(scenario, recording)``."""
+    with tempfile.TemporaryDirectory() as d:
+        sc, rec_path = write_flight(d, seed)
+        return sc, read_recording(str(rec_path))
+
+
 def worker_alone(rec, window: float, step: float, estimator: str = "windows",
                  until: float | None = None) -> tuple[WindowWorker, float]:
     """Every window of the recording ``rec`` (up to ``until`` s) fitted by a worker alone (its own
@@ -161,9 +168,7 @@ def breakdown(window: float, step: float):
     from estimator.predict import predict
 
     print(f"machine: {machine()}")
-    with tempfile.TemporaryDirectory() as d:
-        sc, rec_path = write_flight(d)
-        rec = read_recording(str(rec_path))
+    sc, rec = flight_recording()
     timers = Timers()
     with_jacobian = lambda a, k: " with the Jacobian" if k.get("jacobian", True) else " without"  # noqa: E731
     timers.wrap(fit_module, "predict", "fit's predictions", with_jacobian)
@@ -231,9 +236,7 @@ def count_windows(n: int, window: float, step: float, estimator: str):
 
     and once more with ``--count-windows 1``: the difference over 150 is a window's count (the
     interpreter's start, the simulated flight and the first, cold fit are in both)."""
-    with tempfile.TemporaryDirectory() as d:
-        sc, rec_path = write_flight(d)
-        rec = read_recording(str(rec_path))
+    sc, rec = flight_recording()
     t0 = time.process_time()
     worker, _ = worker_alone(rec, window, step, estimator, until=window + (n - 1) * step + 1e-3)
     stats = worker.stats()
@@ -247,9 +250,7 @@ def recursive_breakdown(window: float, step: float):
     import service.worker as worker_module
 
     print(f"machine: {machine()}")
-    with tempfile.TemporaryDirectory() as d:
-        sc, rec_path = write_flight(d)
-        rec = read_recording(str(rec_path))
+    sc, rec = flight_recording()
     timers = Timers()
     parts = [(recursive_module, "_predict_linear", "propagation of the new samples"),
              (recursive_module, "covariances", "covariances (plain and coloured)"),

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -22,8 +21,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
 
-from pipeline import worker_alone, write_flight  # noqa: E402
-from replay.recording import read_recording  # noqa: E402
+from pipeline import flight_recording, worker_alone  # noqa: E402
 
 COEFFICIENTS = ("Cza", "Cma", "Cmq", "Cm0", "Cn0", "gyro_wn", "gyro_zeta")
 SPLIT = 3.0
@@ -42,9 +40,7 @@ def main(seeds, window: float = 0.2, step: float = 0.02):
     print(f"machine: {machine()}")
     print(f"coefficients: {' '.join(f'{n:>6s}'[:6] for n in COEFFICIENTS)}")
     for seed in seeds:
-        with tempfile.TemporaryDirectory() as d:
-            sc, path = write_flight(d, seed)
-            rec = read_recording(str(path))
+        sc, rec = flight_recording(seed)
         runs = {est: worker_alone(rec, window, step, est) for est in ("windows", "recursive")}
         exact, recursive = (runs[k][0].results() for k in ("windows", "recursive"))
         stats = runs["recursive"][0].stats()

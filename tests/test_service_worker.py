@@ -92,6 +92,21 @@ def fitted_worker(frames, effects=(), on_event=None, **kw):
     return w
 
 
+def fitted_across_a_change(w, frames, split_us, before, change):
+    """``w`` fed the frames before ``split_us`` until it has fitted ``before`` windows, then
+    ``change(w)``, then the rest of ``frames``; stopped, its results returned."""
+    try:
+        w.add_frames([f for f in frames if f.t_us < split_us])
+        wait_for(lambda: len(w.results()) == before and w.idle(), what=f"{before} windows")
+        change(w)
+        w.add_frames([f for f in frames if f.t_us >= split_us])
+        w.finish_input()
+        assert w.wait_idle(60)
+    finally:
+        w.stop()
+    return w.results()
+
+
 def test_windows_lie_on_the_grid_and_results_have_the_fit_json_shape(flight):
     rec, frames, truth = flight
     w = fitted_worker(frames, max_backlog=100)
@@ -183,20 +198,15 @@ def test_a_model_change_applies_from_the_next_window(flight):
     w = make_worker(max_backlog=100)
     events = []
     w.on_event(lambda level, msg: events.append(msg))
-    try:
-        w.add_frames([f for f in frames if f.t_us < 760_000])     # windows 0 and 1 complete
-        wait_for(lambda: len(w.results()) == 2 and w.idle(), what="two windows")
+
+    def change(w):
         w.add_effect("trim")
         with pytest.raises(ValueError, match="already"):
             w.add_effect("trim")
         with pytest.raises(ValueError, match="valid effects"):
             w.add_effect("warp_drive")
-        w.add_frames([f for f in frames if f.t_us >= 760_000])
-        w.finish_input()
-        assert w.wait_idle(60)
-    finally:
-        w.stop()
-    results = w.results()
+
+    results = fitted_across_a_change(w, frames, 760_000, 2, change)       # windows 0 and 1 complete first
     assert [r.model_version for r in results] == [0, 0, 1, 1, 1]
     assert [r.summary["effects"] for r in results] == [[]] * 2 + [["trim"]] * 3
     assert "Cm0" in results[2].summary["parameters"] and results[2].start == "warm"
@@ -372,16 +382,7 @@ def test_recursive_windows_follow_the_exact_ones_propagating_only_their_new_samp
 def test_recursive_windows_start_again_from_an_exact_fit_after_a_model_change(flight):
     _, frames, _ = flight
     w = make_worker(max_backlog=1000, window=0.25, step=0.025, estimator="recursive")
-    try:
-        w.add_frames([f for f in frames if f.t_us < 610_000])       # windows 0 .. 14 complete
-        wait_for(lambda: len(w.results()) == 15 and w.idle(), what="fifteen windows")
-        w.add_effect("trim")
-        w.add_frames([f for f in frames if f.t_us >= 610_000])
-        w.finish_input()
-        assert w.wait_idle(60)
-    finally:
-        w.stop()
-    results = w.results()
+    results = fitted_across_a_change(w, frames, 610_000, 15, lambda w: w.add_effect("trim"))  # windows 0 .. 14 first
     assert [r.start for r in results] == ["cold"] + ["recursive"] * 14 + ["warm"] + ["recursive"] * 35
     assert [r.model_version for r in results] == [0] * 15 + [1] * 36
     assert "Cm0" in results[-1].summary["parameters"] and w.stats()["fallbacks"] == 0
