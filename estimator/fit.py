@@ -94,10 +94,12 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         raise FitError("no free parameter to fit")
     warnings: list[str] = []
     if guess:
-        params = starting_values(model, data, params, keep, weights)
         ideal = ideal_sensor_model(model)
         lag_free = set(params.free_names) - {p.name for p in ideal.declarations}
-        if ideal.effects != model.effects and lag_free:
+        ideal_first = ideal.effects != model.effects and bool(lag_free)
+        # the ideal-sensor fit's own minimum is the lagged one: its guesses stay lagged
+        params = starting_values(model, data, params, keep, weights, unlag=not ideal_first)
+        if ideal_first:
             first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
                            max_evaluations, [], tol=1e-6)
             if degenerate(first, data):
@@ -245,7 +247,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
     ``least_squares`` only if they do not converge inside the bounds;
     otherwise ``least_squares`` alone (``tol`` is its tolerance).  ``known``:
     a :class:`~estimator.results.Linearisation` on this grid, whose Jacobian
-    serves the first step.
+    serves the first step (and its solution's outputs, if it has one, the
+    residuals there).
     """
     names = params.free_names
     P = len(names)
@@ -261,6 +264,8 @@ def _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
 
     outputs: dict = {}
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}
+    if known is not None and known.solution is not None:   # on this grid the outputs there are known too
+        outputs[known.solution[0].tobytes()] = known.solution[1]
     last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
     made = {True: 0, False: 0}    # predictions computed, with and without the Jacobian
     reuse = Reuse()               # a Jacobian at a point whose outputs are known: their work is done

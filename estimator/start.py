@@ -6,12 +6,15 @@ accelerometers give the incidence angles through the force equations, and
 the moment equations are then linear in the coefficients.  The initial state
 comes from the first samples, then (linear models) from the least-squares
 fit of the whole window with those coefficients: the outputs are affine in
-the state, so that fit is one prediction.  The instruments' lag biases the
-coefficients' guesses, which only have to lie in the output-error fit's basin.
+the state, so that fit is one prediction.  Where the model holds an
+instrument group's dynamics at known values, its measurements are unlagged
+first (:func:`unlagged`); elsewhere the lag biases the coefficients' guesses,
+which only have to lie in the output-error fit's basin.
 """
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -21,7 +24,7 @@ from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
 from .rigid_body import STATE_NAMES
-from .vehicle import CHANNELS, FlightData
+from .vehicle import CHANNELS, GROUPS, FlightData
 
 
 def noise_floor(y: np.ndarray) -> np.ndarray:
@@ -70,45 +73,103 @@ def channel_sigmas(y: np.ndarray, weights=None) -> np.ndarray:
     return np.maximum(noise_floor(y), residual_floor(y))
 
 
+def _window(n: int) -> int:
+    """Samples in the smoothing window of a record of ``n``: an eighth of it, odd, 5 to 31."""
+    window = int(min(31, max(5, n // 8)))
+    return window - (1 - window % 2)
+
+
 def _smooth(y: np.ndarray, t: np.ndarray):
     n = t.size
-    window = int(min(31, max(5, n // 8)))
-    window -= 1 - window % 2
+    window = _window(n)
     if n <= window:
         return y, np.gradient(y, t, axis=0)
     return (ys := savgol(y, window, 3)), np.gradient(ys, t, axis=0)
 
 
 @lru_cache(maxsize=16)
-def _savgol_operator(window: int, order: int):
+def _savgol_operator(window: int, order: int, deriv: int = 0):
     """Savitzky-Golay weights of the interior and of the two edges (mode ``interp``).
 
-    The interior sample is the centre value of the polynomial of degree
-    ``order`` fitted to the window around it; each of the ``window // 2``
-    samples at an edge is that of the polynomial fitted to the first (last)
-    window.  Returns the interior weights ``(window,)`` and the edge matrices
-    ``(window // 2, window)``.
+    The interior sample is the centre value (its ``deriv``-th derivative, per
+    sample to that power) of the polynomial of degree ``order`` fitted to the
+    window around it; each of the ``window // 2`` samples at an edge is that
+    of the polynomial fitted to the first (last) window.  Returns the
+    interior weights ``(window,)`` and the edge matrices ``(window // 2, window)``.
     """
     half = window // 2
     x = np.arange(window, dtype=float) - half
-    fit = np.linalg.pinv(np.vander(x, order + 1))          # coefficients from the window
-    centre = np.vander(np.zeros(1), order + 1) @ fit
-    first = np.vander(x[:half], order + 1) @ fit
-    last = np.vander(x[-half:], order + 1) @ fit
+    fit = np.linalg.pinv(np.vander(x, order + 1))          # coefficients from the window, highest first
+
+    def rows(at):   # the powers' deriv-th derivatives at ``at``: k! / (k - deriv)! at^(k - deriv)
+        if deriv == 0:
+            return np.vander(at, order + 1)
+        k = np.arange(order, -1, -1)
+        falling = np.array([math.perm(int(j), deriv) for j in k], dtype=float)   # 0 for k < deriv
+        return falling * at[:, None] ** np.maximum(k - deriv, 0)
+
+    centre = rows(np.zeros(1)) @ fit
+    first = rows(x[:half]) @ fit
+    last = rows(x[-half:]) @ fit
     return centre[0], first, last
 
 
-def savgol(y: np.ndarray, window: int, order: int) -> np.ndarray:
-    """Savitzky-Golay smoothing along axis 0, as ``scipy.signal.savgol_filter``
-    (mode ``interp``) computes it, with the weights built once per window size."""
-    w, first, last = _savgol_operator(window, order)
+def savgol(y: np.ndarray, window: int, order: int, deriv: int = 0, dt: float = 1.0) -> np.ndarray:
+    """Savitzky-Golay smoothing (``deriv`` 0) or derivative along axis 0, samples ``dt``
+    apart, as ``scipy.signal.savgol_filter`` (mode ``interp``) computes it, with the
+    weights built once per window size."""
+    w, first, last = _savgol_operator(window, order, deriv)
     half = window // 2
     out = np.empty_like(y, dtype=float)
     windows = np.lib.stride_tricks.sliding_window_view(y, window, axis=0)   # (n - 2 half, ..., window)
     out[half:-half] = windows @ w
     out[:half] = np.tensordot(first, y[:window], axes=1)
     out[-half:] = np.tensordot(last, y[-window:], axes=1)
-    return out
+    return out / dt ** deriv if deriv else out
+
+
+UNLAG_ORDER = 4
+"""Degree of the local polynomials whose derivatives undo the instruments' lag
+(:func:`unlagged`): the rate of an unlagged signal needs the measurement's third
+derivative, which a quartic lets vary within the window."""
+
+
+def unlagged(model: Model, data: FlightData, params: ParameterSet):
+    """The measurements and their rates with the known instruments' lag undone.
+
+    An instrument group whose dynamics the model holds at known values
+    (neither its frequency nor its damping free) measures its inputs through
+    ``z'' + 2 zeta wn z' + wn^2 z = wn^2 input``; solved for the input, with
+    the measurement's derivatives from local quartics (Savitzky-Golay, the
+    smoothing window), that gives the inputs the equations of motion relate.
+    Near the instrument's frequency the lag is tens of degrees, and the
+    equation-error guesses from lagged rates are off by the standard
+    scheme's 18-21 %; unlagged, by a few sigmas of noise.  The instruments'
+    static stages (misalignment, scale, bias) and a delay commute with
+    their dynamics and pass through.
+
+    Returns
+    -------
+    tuple or None
+        ``(u, du)``, both (N, 4), as :func:`_smooth` returns the smoothed
+        measurements; None where no group's dynamics are known, or the
+        record is too short for the quartics.
+    """
+    free = set(params.free_names)
+    groups = [(g, e) for g in GROUPS if (e := model.dynamics(g)) is not None
+              and e.wn not in free and e.zeta not in free]
+    window = _window(data.n)
+    if not groups or data.n <= window or window < UNLAG_ORDER + 3:
+        return None
+    dt = float(np.median(np.diff(data.t)))
+    d = [savgol(data.y, window, UNLAG_ORDER, k, dt) for k in range(4)]
+    u, du = d[0].copy(), d[1].copy()
+    values = params.values()
+    for g, eff in groups:
+        ch = list(GROUPS[g])
+        u[:, ch] = eff.input_of(d[0][:, ch], d[1][:, ch], d[2][:, ch], values)
+        du[:, ch] = eff.input_of(d[1][:, ch], d[2][:, ch], d[3][:, ch], values)
+    return u, du
 
 
 def equation_error(data: FlightData, params: ParameterSet, smoothed=None) -> dict[str, float]:
@@ -279,7 +340,7 @@ def fitted_state(model: Model, data: FlightData, params: ParameterSet, free, wei
 
 
 def starting_values(model: Model, data: FlightData, params: ParameterSet,
-                    keep=(), weights=None) -> ParameterSet:
+                    keep=(), weights=None, unlag: bool = True) -> ParameterSet:
     """Fill the free parameters not named in ``keep`` with data-based guesses.
 
     Parameters
@@ -293,10 +354,12 @@ def starting_values(model: Model, data: FlightData, params: ParameterSet,
     weights : mapping, optional
         The fit's explicit weights (default: maximum likelihood), for the
         initial state's least-squares fit (:func:`fitted_state`).
+    unlag : bool
+        Undo the known instruments' lag before the guesses (:func:`unlagged`).
     """
     keep = set(keep)
     free = set(params.free_names) - keep
-    smoothed = _smooth(data.y, data.t)
+    smoothed = (unlag and unlagged(model, data, params)) or _smooth(data.y, data.t)
     guesses = {k: v for k, v in equation_error(data, params, smoothed).items() if k in free}
     out = params.with_values(guesses)
     state = {k: v for k, v in initial_state(data, out, smoothed).items() if k in free}

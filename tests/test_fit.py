@@ -193,6 +193,51 @@ def test_the_starting_values_smoother_is_scipys_savitzky_golay_filter():
         y = rng.normal(size=(n, 4)).cumsum(axis=0)
         ref = savgol_filter(y, window, 3, axis=0)
         assert np.abs(savgol(y, window, 3) - ref).max() <= 1e-12 * np.abs(ref).max()
+    # the derivatives too, interior and edges, in units of the sample spacing
+    for n, window, order in ((100, 11, 4), (60, 9, 5), (300, 31, 4)):
+        y = rng.normal(size=(n, 4)).cumsum(axis=0)
+        for deriv in range(1, 4):
+            ref = savgol_filter(y, window, order, deriv=deriv, delta=1e-3, axis=0)
+            assert np.abs(savgol(y, window, order, deriv, 1e-3) - ref).max() <= 1e-9 * np.abs(ref).max()
+
+
+def test_an_instrument_solved_for_its_input_gives_back_the_motion():
+    from estimator.effects.gyro_dynamics import GyroDynamics
+    # steady-state response of z'' + 2 zeta wn z' + wn^2 z = wn^2 sin(w t), in closed form
+    wn, zeta, w = 200.0, 0.7, 150.0
+    g = wn ** 2 / (wn ** 2 - w ** 2 + 2j * zeta * wn * w)
+    t = np.linspace(0.0, 0.1, 101)
+    z = [np.imag(g * (1j * w) ** k * np.exp(1j * w * t)) for k in range(3)]
+    got = GyroDynamics().input_of(*z, {"gyro_wn": wn, "gyro_zeta": zeta})
+    assert np.abs(got - np.sin(w * t)).max() <= 1e-12
+    assert np.abs(z[0] - np.sin(w * t)).max() > 0.5           # the lag it undoes: tens of degrees
+
+
+def test_known_instruments_are_unlagged_before_the_equation_error_guesses():
+    from estimator.start import UNLAG_ORDER, _smooth, equation_error, savgol, unlagged
+    from estimator.vehicle import FlightData
+    from service.table1 import fit_case, load_table1
+    sc = load_table1()
+    sim = sc.run(noisy=False)
+    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    fitted = fit_case(sc, data, "instrument")        # instruments held at their known values
+    model, ps = fitted.model, fitted.parameters
+    lagged = equation_error(data, ps, _smooth(data.y, data.t))
+    plain = equation_error(data, ps, unlagged(model, data, ps))
+    err = {k: {n: abs(g[k] / sc.truth[k] - 1) for n, g in (("lagged", lagged), ("unlagged", plain))}
+           for k in ("Cma", "Cza", "Cm0", "Cn0")}
+    # the lag biases the guesses by the standard scheme's 17-21 % and more; unlagged, a few percent
+    assert min(err["Cma"]["lagged"], err["Cza"]["lagged"]) > 0.15
+    assert max(err["Cma"]["unlagged"], err["Cza"]["unlagged"]) < 0.02
+    assert all(e["unlagged"] < 0.2 * e["lagged"] for e in err.values())
+    # the dynamics of a group are undone only where they are known: free, or absent, nothing to undo
+    both, gyro_free = unlagged(model, data, ps), unlagged(model, data, ps.freed("gyro_wn"))
+    assert np.array_equal(gyro_free[0][:, 2:], both[0][:, 2:])
+    assert np.array_equal(gyro_free[0][:, :2], savgol(data.y, 11, UNLAG_ORDER)[:, :2])
+    assert unlagged(model, data, ps.freed("gyro_wn").freed("accel_zeta")) is None
+    assert unlagged(Model(("trim",)), data, Model(("trim",)).default_parameters()) is None
+    short = FlightData(data.t[:40], data.y[:40], data.V[:40], data.qbar[:40], data.p[:40], data.vehicle)
+    assert unlagged(model, short, ps) is None      # a window of 5: too few samples for a quartic
 
 
 def test_the_initial_state_is_the_least_squares_state_of_the_whole_window():

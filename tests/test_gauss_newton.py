@@ -78,7 +78,7 @@ def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
     (_, previous), (data, cold) = fits
     warm = refit(previous, data, weights=sc.fit["weights"])
     assert warm.converged and "sigma" in warm.message, warm.message
-    assert warm.evaluations <= 3 < cold.evaluations, (warm.evaluations, cold.evaluations)
+    assert warm.evaluations <= 3 and warm.evaluations < cold.evaluations, (warm.evaluations, cold.evaluations)
     assert warm.iterations == 0          # the same grid: the previous fit's Jacobian served
     for n in cold.free_names:
         assert abs(warm.value(n) - cold.value(n)) <= 2 * STEP_TOL * cold.sigma(n), n

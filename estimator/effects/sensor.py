@@ -59,6 +59,12 @@ class Dynamics(Effect):
     def natural(self, p):
         return p[self.wn], p[self.zeta]
 
+    def input_of(self, z, dz, d2z, p):
+        """The input that made the output ``z`` with rates ``dz`` and ``d2z``: the
+        equation solved for it, ``input = z + (2 zeta / wn) z' + z'' / wn^2``."""
+        wn, zeta = self.natural(p)
+        return z + (2.0 * zeta / wn) * dz + d2z / wn ** 2
+
     SLOWEST = 0.5
     """Lowest plausible natural frequency, as a fraction of the fast body-axis mode."""
 
