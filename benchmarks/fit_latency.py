@@ -5,7 +5,9 @@
   window's solution (here: the previous noise realisation);
 - 0.5 s windows at 1 kHz of the bundled long flight with ``trim`` and
   ``gyro_dynamics`` free (accelerometer dynamics fixed at the handbook
-  values), stepping 0.1 s; warm = from the previous window.
+  values), stepping 0.1 s; warm = from the previous window;
+- the same windows with both instruments at the recording's values
+  (their lag undone in the starting values, :func:`estimator.start.unlagged`).
 
 Run: ``python benchmarks/fit_latency.py``
 """
@@ -38,10 +40,9 @@ def table1(n=60):
     print(f"Table 1 window, warm:  {stats(warm)}")
 
 
-def long_windows(window=0.5, step=0.1):
+def long_windows(window=0.5, step=0.1, fix=("accel_wn", "accel_zeta"), label="trim + gyro_dynamics free"):
     rec = long_flight()
-    s = setup("trim,gyro_dynamics,accel_dynamics", fix=["accel_wn", "accel_zeta"],
-              instruments=rec.instruments())
+    s = setup("trim,gyro_dynamics,accel_dynamics", fix=list(fix), instruments=rec.instruments())
     cold, warm, prev = [], [], None
     t0 = 0.0
     while t0 + window <= rec.duration + 1e-9:
@@ -53,11 +54,12 @@ def long_windows(window=0.5, step=0.1):
             warm.append(dt)
         prev = r
         t0 += step
-    print(f"0.5 s at 1 kHz (trim + gyro_dynamics free, {len(r.free_names)} free), cold:  {stats(cold)}")
-    print(f"0.5 s at 1 kHz (trim + gyro_dynamics free), warm:  {stats(warm)}")
+    print(f"0.5 s at 1 kHz ({label}, {len(r.free_names)} free), cold:  {stats(cold)}")
+    print(f"0.5 s at 1 kHz ({label}), warm:  {stats(warm)}")
 
 
 if __name__ == "__main__":
     print(f"machine: {machine()}")
     table1()
     long_windows()
+    long_windows(fix=("accel_wn", "accel_zeta", "gyro_wn", "gyro_zeta"), label="instruments at their known values")
