@@ -86,6 +86,23 @@ def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
         assert abs(warm.sigma(n) / cold.sigma(n) - 1) < 5e-3, n
 
 
+def test_a_refit_on_the_same_grid_reads_the_residuals_at_the_previous_solution_from_it():
+    # a cold fit may end on a chord step: its last Jacobian one short step before its solution,
+    # whose outputs it holds; on the same grid the refit's first residuals need no evaluation
+    sc = load_table1()
+    fits = []
+    for seed in (0, 1):
+        sim = sc.run(seed=seed, noisy=True)
+        data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+        fits.append((data, fit_case(sc, data, "instrument")))
+    (_, previous), (data, _) = fits
+    lin = previous.linearisation
+    assert not np.array_equal(lin.theta, lin.solution[0])      # the case: a Jacobian off the solution
+    warm = refit(previous, data, weights=sc.fit["weights"])
+    assert warm.converged and warm.iterations == 0
+    assert warm.evaluations == 1          # the outputs at the chord step's end, nothing at the start
+
+
 def test_a_cold_fit_hands_on_a_jacobian_from_within_reach_of_its_solution():
     # its last chord step may be long (2-3 sigmas on Table 1 from the least-squares start):
     # the Jacobian kept for the covariance and later refits is evaluated again nearer
