@@ -28,8 +28,9 @@ from .reuse import Reuse
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats
 from .slide import slid
-from .start import channel_sigmas, dominant_frequency, frequency_guess, residual_floor, starting_values
-from .vehicle import FlightData
+from .start import (channel_sigmas, dominant_frequency, frequency_guess, noise_floor, residual_floor,
+                    starting_values)
+from .vehicle import GROUPS, FlightData
 
 _SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes (at least)
 
@@ -93,21 +94,27 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
     if not params.free_names:
         raise FitError("no free parameter to fit")
     warnings: list[str] = []
+    result = None
     if guess:
         ideal = ideal_sensor_model(model)
         lag_free = set(params.free_names) - {p.name for p in ideal.declarations}
         ideal_first = ideal.effects != model.effects and bool(lag_free)
-        # the ideal-sensor fit's own minimum is the lagged one: its guesses stay lagged
-        params = starting_values(model, data, params, keep, weights, unlag=not ideal_first)
-        if ideal_first:
+        if ideal_first and lag_free <= _dynamics_names(model):
+            result = _unlagged_first(model, data, params, weights, keep, max_passes, max_evaluations,
+                                     warnings)
+        if result is None:
+            # the ideal-sensor fit's own minimum is the lagged one: its guesses stay lagged
+            params = starting_values(model, data, params, keep, weights, unlag=None if ideal_first else "known")
+        if result is None and ideal_first:
             first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
                            max_evaluations, [], tol=1e-6)
             if degenerate(first, data):
                 first = better_fit(first, _from_frequency(ideal, data, parameters_for(ideal, params),
                                                           weights, max_evaluations, keep))
             params = params.with_values(params.clipped(_movable(params, first, keep)))
-    result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
-                    newton_first=True)
+    if result is None:
+        result = _solve(model, data, params, weights, max_passes, max_evaluations, warnings,
+                        newton_first=True)
     missed = missed_oscillation(result, data)
     if guess and (degenerate(result, data) or missed):
         retry = _from_frequency(model, data, params, weights, max_evaluations, keep, max_passes)
@@ -121,6 +128,55 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
     if missed:
         result = replace(result, warnings=result.warnings + (missed,))
     return _timed(result, time.perf_counter() - t0)
+
+
+def _dynamics_names(model: Model) -> set[str]:
+    """The parameters of the model's instrument dynamics."""
+    return {n for g in GROUPS if (e := model.dynamics(g)) is not None for n in (e.wn, e.zeta)}
+
+
+DIRECT_MISFIT = 2.0
+"""A fit straight from the unlagged guesses (:func:`_unlagged_first`) is kept only where its
+residuals lie on the data's noise floor: their mean square over the floor's, averaged over the
+channels, at most this.  At the right minimum it is 0.9-1.3 on Table 1 (60 fits, starts from
+40 to 2000 rad/s) and on the long flight's windows; the wrong minima that a start far below the
+instrument's frequency finds give 6e4-1.4e5.  A model that misses an effect stays above it even
+at its minimum, and is fitted as before."""
+
+
+DIRECT_EVALUATIONS = 1
+"""Model evaluations a pass of that fit may spend in ``least_squares`` where its Gauss-Newton
+steps fail: one, so that the attempt ends there.  From a start in the right basin they converge
+in 2-4 evaluations; where they fail the start is in another, and the ideal-sensor start is the
+answer (on Table 1 from gyro starts 5 times too low or 10 times too high, a failed attempt adds
+11-23 ms, 25-45 %, to the fit; with 12 evaluations it added up to 44 ms, with 200 up to 330)."""
+
+
+def _unlagged_first(model, data, params, weights, keep, max_passes, max_evaluations, warnings):
+    """The fit straight from starting values unlagged at the free instruments' own starting
+    values, if it converges to a fit that is neither degenerate nor off the measured
+    oscillation and leaves residuals on the noise floor (:data:`DIRECT_MISFIT`); None
+    otherwise, and the caller starts from the ideal-sensor fit instead.
+
+    With the lag undone at the instruments' guessed frequency and damping the
+    coefficients start near their own values rather than at the lagged minimum, and the
+    ideal-sensor fit (10-15 evaluations of ``least_squares``) is saved.
+    """
+    own: list[str] = []
+    try:
+        start = starting_values(model, data, params, keep, weights, unlag="guessed")
+        result = _solve(model, data, start, weights, max_passes, min(max_evaluations, DIRECT_EVALUATIONS), own,
+                        newton_first=True)
+    except SpinfitError:
+        return None
+    if not result.converged or degenerate(result, data) or missed_oscillation(result, data):
+        return None
+    rms = np.array([c.rms for c in result.channels.values()])
+    floor = np.maximum(noise_floor(data.y), residual_floor(data.y))
+    if not np.mean((rms / floor) ** 2) <= DIRECT_MISFIT:
+        return None
+    warnings.extend(own)
+    return result
 
 
 def missed_oscillation(result: FitResult, data: FlightData) -> str | None:

@@ -134,11 +134,12 @@ UNLAG_ORDER = 4
 derivative, which a quartic lets vary within the window."""
 
 
-def unlagged(model: Model, data: FlightData, params: ParameterSet):
+def unlagged(model: Model, data: FlightData, params: ParameterSet, guessed: bool = False):
     """The measurements and their rates with the known instruments' lag undone.
 
     An instrument group whose dynamics the model holds at known values
-    (neither its frequency nor its damping free) measures its inputs through
+    (neither its frequency nor its damping free; with ``guessed``, also one
+    whose dynamics are free, at the values they start from) measures its inputs through
     ``z'' + 2 zeta wn z' + wn^2 z = wn^2 input``; solved for the input, with
     the measurement's derivatives from local quartics (Savitzky-Golay, the
     smoothing window), that gives the inputs the equations of motion relate.
@@ -158,7 +159,7 @@ def unlagged(model: Model, data: FlightData, params: ParameterSet):
     """
     free = set(params.free_names)
     groups = [(g, e) for g in GROUPS if (e := model.dynamics(g)) is not None
-              and e.wn not in free and e.zeta not in free]
+              and (guessed or (e.wn not in free and e.zeta not in free))]
     window = _window(data.n)
     if not groups or data.n <= window or window < UNLAG_ORDER + 3:
         return None
@@ -341,7 +342,7 @@ def fitted_state(model: Model, data: FlightData, params: ParameterSet, free, wei
 
 
 def starting_values(model: Model, data: FlightData, params: ParameterSet,
-                    keep=(), weights=None, unlag: bool = True) -> ParameterSet:
+                    keep=(), weights=None, unlag: str | None = "known") -> ParameterSet:
     """Fill the free parameters not named in ``keep`` with data-based guesses.
 
     Parameters
@@ -355,12 +356,16 @@ def starting_values(model: Model, data: FlightData, params: ParameterSet,
     weights : mapping, optional
         The fit's explicit weights (default: maximum likelihood), for the
         initial state's least-squares fit (:func:`fitted_state`).
-    unlag : bool
-        Undo the known instruments' lag before the guesses (:func:`unlagged`).
+    unlag : {"known", "guessed", None}
+        Undo the lag of the instruments whose dynamics are known, or of every
+        instrument (free dynamics at their starting values), before the
+        guesses (:func:`unlagged`); None leaves the measurements lagged.
     """
     keep = set(keep)
     free = set(params.free_names) - keep
-    smoothed = (unlag and unlagged(model, data, params)) or _smooth(data.y, data.t)
+    if unlag not in ("known", "guessed", None):
+        raise ValueError(f"unlag must be 'known', 'guessed' or None, not {unlag!r}")
+    smoothed = (unlag and unlagged(model, data, params, unlag == "guessed")) or _smooth(data.y, data.t)
     guesses = {k: v for k, v in equation_error(data, params, smoothed).items() if k in free}
     out = params.with_values(guesses)
     state = {k: v for k, v in initial_state(data, out, smoothed).items() if k in free}

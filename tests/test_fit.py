@@ -265,3 +265,33 @@ def test_the_initial_state_is_the_least_squares_state_of_the_whole_window():
     got = fitted_state(model, data, start, {"w0", "q0"})
     assert got["v0"].value == first["v0"] and got["r0"].value == first["r0"]
     assert got["w0"].value != first["w0"]
+
+
+def test_free_instrument_dynamics_start_from_unlagged_guesses_without_the_ideal_sensor_fit(monkeypatch):
+    import estimator.fit as fit_module
+    from estimator.vehicle import FlightData
+    from service.table1 import fit_case, load_table1
+    sc = load_table1()
+    sim = sc.run(seed=2, noisy=True)
+    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    solved = []
+    real_solve = fit_module._solve
+
+    def solve(model, *args, **kw):
+        solved.append(model.effects)
+        return real_solve(model, *args, **kw)
+
+    monkeypatch.setattr(fit_module, "_solve", solve)
+    # the gyro's frequency and damping free, started at 150 rad/s and 0.5 (truth 200, 0.7)
+    direct = fit_case(sc, data, "gyro_wn_zeta")
+    assert solved == [direct.model.effects]          # one fit, of the full model
+    assert direct.converged and not direct.warnings
+    for n in ("gyro_wn", "gyro_zeta", "Cma", "Cza"):
+        assert abs(direct.value(n) - sc.truth.get(n, sc.instruments.get(n))) < 4 * direct.sigma(n), n
+    # the same minimum as from the ideal-sensor fit, the path taken where the direct fit fails
+    solved.clear()
+    monkeypatch.setattr(fit_module, "_unlagged_first", lambda *a, **k: None)
+    through_ideal = fit_case(sc, data, "gyro_wn_zeta")
+    assert len(solved) == 2 and solved[0] != solved[1]
+    for n in direct.free_names:
+        assert abs(direct.value(n) - through_ideal.value(n)) <= 0.05 * direct.sigma(n), n
