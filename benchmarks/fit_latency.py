@@ -62,4 +62,5 @@ if __name__ == "__main__":
     print(f"machine: {machine()}")
     table1()
     long_windows()
-    long_windows(fix=("accel_wn", "accel_zeta", "gyro_wn", "gyro_zeta"), label="instruments at their known values")
+    long_windows(fix=("accel_wn", "accel_zeta", "gyro_wn", "gyro_zeta"),
+                 label="instruments at their known values")

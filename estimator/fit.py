@@ -104,7 +104,8 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
                                      warnings)
         if result is None:
             # the ideal-sensor fit's own minimum is the lagged one: its guesses stay lagged
-            params = starting_values(model, data, params, keep, weights, unlag=None if ideal_first else "known")
+            params = starting_values(model, data, params, keep, weights,
+                                     unlag=None if ideal_first else "known")
         if result is None and ideal_first:
             first = _solve(ideal, data, parameters_for(ideal, params), weights, 2,
                            max_evaluations, [], tol=1e-6)
@@ -165,8 +166,8 @@ def _unlagged_first(model, data, params, weights, keep, max_passes, max_evaluati
     own: list[str] = []
     try:
         start = starting_values(model, data, params, keep, weights, unlag="guessed")
-        result = _solve(model, data, start, weights, max_passes, min(max_evaluations, DIRECT_EVALUATIONS), own,
-                        newton_first=True)
+        result = _solve(model, data, start, weights, max_passes, min(max_evaluations, DIRECT_EVALUATIONS),
+                        own, newton_first=True)
     except SpinfitError:
         return None
     if not result.converged or degenerate(result, data) or missed_oscillation(result, data):
