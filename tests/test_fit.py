@@ -295,3 +295,36 @@ def test_free_instrument_dynamics_start_from_unlagged_guesses_without_the_ideal_
     assert len(solved) == 2 and solved[0] != solved[1]
     for n in direct.free_names:
         assert abs(direct.value(n) - through_ideal.value(n)) <= 0.05 * direct.sigma(n), n
+
+
+def test_a_direct_fit_off_the_noise_floor_gives_way_to_the_ideal_sensor_start(monkeypatch):
+    import estimator.fit as fit_module
+    import service.table1 as table1
+    from estimator.start import noise_floor
+    from estimator.vehicle import FlightData
+    sc = table1.load_table1()
+    sim = sc.run(seed=0, noisy=True)
+    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    solved = []
+    real_solve = fit_module._solve
+
+    def solve(model, *args, **kw):
+        out = real_solve(model, *args, **kw)
+        solved.append((model.effects, out))
+        return out
+
+    monkeypatch.setattr(fit_module, "_solve", solve)
+    # the gyro started 5 times below its frequency: unlagged there, the guesses lead the direct fit
+    # into another basin; the ideal-sensor start then finds the right minimum
+    monkeypatch.setattr(table1, "GYRO_START", {"gyro_wn": 40.0, "gyro_zeta": 0.5})
+    for budget, converges in ((fit_module.DIRECT_EVALUATIONS, False), (200, True)):
+        # capped, the attempt ends with its Gauss-Newton steps; let run, least_squares "converges"
+        # onto a minimum far off the noise floor, which the floor test refuses
+        monkeypatch.setattr(fit_module, "DIRECT_EVALUATIONS", budget)
+        solved.clear()
+        result = table1.fit_case(sc, data, "gyro_wn")
+        (_, direct), (ideal, _), (_, final) = solved
+        assert direct.converged is converges and ideal != result.model.effects and final is not direct
+        rms = np.array([c.rms for c in direct.channels.values()])
+        assert np.mean((rms / noise_floor(data.y)) ** 2) > 1000 * fit_module.DIRECT_MISFIT
+        assert result.converged and abs(result.value("gyro_wn") - 200.0) < 4 * result.sigma("gyro_wn")
