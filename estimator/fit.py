@@ -76,8 +76,11 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
     keep : iterable of str
         Parameters whose given values must not be replaced by data guesses.
     guess : bool
-        Start from data-based guesses (and, when instrument dynamics or
-        delays are to be estimated, from the ideal-sensor solution).
+        Start from data-based guesses, unlagged where the instruments'
+        dynamics are known.  When instrument dynamics alone are to be
+        estimated, the fit first starts from guesses unlagged at the
+        instruments' starting values; where that fit fails, and when delays
+        are estimated, from the ideal-sensor solution.
     max_passes : int
         Maximum noise-variance passes.
     max_evaluations : int
@@ -150,7 +153,7 @@ DIRECT_EVALUATIONS = 1
 steps fail: one, so that the attempt ends there.  From a start in the right basin they converge
 in 2-4 evaluations; where they fail the start is in another, and the ideal-sensor start is the
 answer (on Table 1 from gyro starts 5 times too low or 10 times too high, a failed attempt adds
-11-23 ms, 25-45 %, to the fit; with 12 evaluations it added up to 44 ms, with 200 up to 330)."""
+11-23 ms, 25-45 %, to the fit; with 12 evaluations about 44 ms, with 200 up to 330)."""
 
 
 def _unlagged_first(model, data, params, weights, keep, max_passes, max_evaluations, warnings):
