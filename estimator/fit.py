@@ -26,7 +26,7 @@ from .parameters import Entry, ParameterSet
 from .predict import predict
 from .reuse import Reuse
 from .residuals import modes
-from .results import FitResult, Linearisation, channel_stats
+from .results import FitResult, Linearisation, channel_stats, misfit
 from .slide import slid
 from .start import (channel_sigmas, dominant_frequency, frequency_guess, noise_floor, residual_floor,
                     starting_values)
@@ -175,9 +175,7 @@ def _unlagged_first(model, data, params, weights, keep, max_passes, max_evaluati
         return None
     if not result.converged or degenerate(result, data) or missed_oscillation(result, data):
         return None
-    rms = np.array([c.rms for c in result.channels.values()])
-    floor = np.maximum(noise_floor(data.y), residual_floor(data.y))
-    if not np.mean((rms / floor) ** 2) <= DIRECT_MISFIT:
+    if not misfit(result, np.maximum(noise_floor(data.y), residual_floor(data.y))) <= DIRECT_MISFIT:
         return None
     warnings.extend(own)
     return result

@@ -40,6 +40,19 @@ def channel_stats(y: np.ndarray, e: np.ndarray, sigma) -> dict[str, ChannelStats
     return {name: ChannelStats(float(rms[c]), float(fit[c]), float(sigma[c])) for c, name in enumerate(CHANNELS)}
 
 
+def misfit(result: "FitResult", floor: np.ndarray) -> float:
+    """Mean over channels of ``(residual rms / noise floor)^2``: about 1 for a good model.
+
+    Parameters
+    ----------
+    result : FitResult
+    floor : ndarray (4,)
+        The channels' noise floors (:func:`estimator.start.noise_floor`, kept above zero).
+    """
+    rms = np.array([c.rms for c in result.channels.values()])
+    return float(np.mean((rms / floor) ** 2))
+
+
 @dataclass(frozen=True)
 class Linearisation:
     """The model's outputs and Jacobian at one point, on one grid.

@@ -44,7 +44,7 @@ from estimator.fit import fit, parameters_for, refit
 from estimator.model import Model
 from estimator.parameters import ParameterSet
 from estimator.recursive import RecursiveWindows
-from estimator.results import FitResult
+from estimator.results import FitResult, misfit
 from estimator.rigid_body import STATE_NAMES
 from estimator.start import initial_state, noise_floor
 from estimator.vehicle import FlightData, Vehicle
@@ -147,12 +147,6 @@ the pipeline benchmark's flight), and an iteration error of 0.05-0.06 sigma
 (the bend test's share added) adds at most 0.4 % to the variance.  The test's
 last Jacobian step is spared in most windows late in a flight, where the
 Jacobian bends (the test of the Jacobian's bend stays as tight)."""
-
-
-def misfit(result: FitResult, floor: np.ndarray) -> float:
-    """Mean over channels of ``(residual rms / noise floor)^2``: about 1 for a good model."""
-    rms = np.array([c.rms for c in result.channels.values()])
-    return float(np.mean((rms / floor) ** 2))
 
 
 def warm_parameters(template: ParameterSet, previous: ParameterSet, data: FlightData,
