@@ -44,3 +44,9 @@ def at_truth(model, true):
         if name in ps and ps[name].tie is None:
             ps = ps.with_value(name, value)
     return ps
+
+
+def table1_flight(sc, seed=0, noisy=True) -> FlightData:
+    """The Table 1 scenario ``sc`` (:func:`service.table1.load_table1`) simulated with ``seed``."""
+    sim = sc.run(seed=seed, noisy=noisy)
+    return FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)

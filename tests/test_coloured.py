@@ -6,7 +6,7 @@ import pytest
 from scipy.linalg import toeplitz
 
 from estimator import coloured
-from estimator.vehicle import FlightData
+from helpers import table1_flight
 
 
 def ar_noise(shape, sigma, a, seed, burn=300):
@@ -157,13 +157,11 @@ def test_coloured_sigmas_match_the_scatter_on_the_short_table1_window():
     from service.table1 import COEFFICIENTS, fit_case, load_table1
     sc = load_table1()
     est, white, corrected = [], [], []
+    clean = table1_flight(sc, noisy=False)       # noise-free: the same for every seed
     for seed in range(120):
-        sim = sc.run(seed=seed, noisy=False)
-        clean = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
         sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
         e = ar_noise(clean.y.shape, sig, (0.8,), 5_000 + seed)
-        r = fit_case(sc, FlightData(clean.t, clean.y + e, clean.V, clean.qbar, clean.p, clean.vehicle),
-                     "instrument", weights=None)
+        r = fit_case(sc, clean.with_y(clean.y + e), "instrument", weights=None)
         est.append([r.value(k) for k in COEFFICIENTS])
         white.append([r.sigma(k) for k in COEFFICIENTS])
         corrected.append([r.sigma_coloured(k) for k in COEFFICIENTS])
@@ -205,11 +203,10 @@ def test_a_window_of_few_correlation_times_is_flagged_and_stays_bounded():
     from service.table1 import fit_case, load_table1
     sc = load_table1()
     flagged = 0
+    clean = table1_flight(sc, noisy=False)       # noise-free: the same for every seed
     for seed in range(8):
-        sim = sc.run(seed=seed, noisy=False)
         sig = np.array([sc.noisy_variant[c] for c in ("q", "r", "ay", "az")])
-        data = FlightData(sim.t, sim.y + ar_noise(sim.y.shape, sig, (0.97,), 9_000 + seed), sim.V, sim.qbar,
-                          sim.p, sc.vehicle)
+        data = clean.with_y(clean.y + ar_noise(clean.y.shape, sig, (0.97,), 9_000 + seed))
         r = fit_case(sc, data, "instrument", weights=None)
         flagged += any("coloured sigmas approximate" in w for w in r.warnings)
         assert all(r.sigma_coloured(k) > r.sigma(k) for k in ("Cm0", "Cn0", "Cma", "Cza"))

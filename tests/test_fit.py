@@ -6,7 +6,7 @@ import pytest
 from estimator.errors import FitError
 from estimator.fit import fit, parameters_for, refit
 from estimator.model import Model
-from helpers import ROCKET, SHELL, decaying_flight, simulated
+from helpers import ROCKET, SHELL, decaying_flight, simulated, table1_flight
 from replay.recording import read_recording
 
 NOISE = {"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}
@@ -218,8 +218,7 @@ def test_known_instruments_are_unlagged_before_the_equation_error_guesses():
     from estimator.vehicle import FlightData
     from service.table1 import fit_case, load_table1
     sc = load_table1()
-    sim = sc.run(noisy=False)
-    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    data = table1_flight(sc, noisy=False)
     fitted = fit_case(sc, data, "instrument")        # instruments held at their known values
     model, ps = fitted.model, fitted.parameters
     lagged = equation_error(data, ps, _smooth(data.y, data.t))
@@ -269,11 +268,9 @@ def test_the_initial_state_is_the_least_squares_state_of_the_whole_window():
 
 def test_free_instrument_dynamics_start_from_unlagged_guesses_without_the_ideal_sensor_fit(monkeypatch):
     import estimator.fit as fit_module
-    from estimator.vehicle import FlightData
     from service.table1 import fit_case, load_table1
     sc = load_table1()
-    sim = sc.run(seed=2, noisy=True)
-    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    data = table1_flight(sc, 2)
     solved = []
     real_solve = fit_module._solve
 
@@ -300,11 +297,10 @@ def test_free_instrument_dynamics_start_from_unlagged_guesses_without_the_ideal_
 def test_a_direct_fit_off_the_noise_floor_gives_way_to_the_ideal_sensor_start(monkeypatch):
     import estimator.fit as fit_module
     import service.table1 as table1
+    from estimator.results import misfit
     from estimator.start import noise_floor
-    from estimator.vehicle import FlightData
     sc = table1.load_table1()
-    sim = sc.run(seed=0, noisy=True)
-    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    data = table1_flight(sc, 0)
     solved = []
     real_solve = fit_module._solve
 
@@ -325,6 +321,5 @@ def test_a_direct_fit_off_the_noise_floor_gives_way_to_the_ideal_sensor_start(mo
         result = table1.fit_case(sc, data, "gyro_wn")
         (_, direct), (ideal, _), (_, final) = solved
         assert direct.converged is converges and ideal != result.model.effects and final is not direct
-        rms = np.array([c.rms for c in direct.channels.values()])
-        assert np.mean((rms / noise_floor(data.y)) ** 2) > 1000 * fit_module.DIRECT_MISFIT
+        assert misfit(direct, noise_floor(data.y)) > 1000 * fit_module.DIRECT_MISFIT
         assert result.converged and abs(result.value("gyro_wn") - 200.0) < 4 * result.sigma("gyro_wn")

@@ -9,6 +9,7 @@ from scipy.optimize import least_squares
 from estimator.fit import refit
 from estimator.gauss_newton import REACH, STEP_TOL, gauss_newton
 from estimator.vehicle import FlightData
+from helpers import table1_flight
 from service.table1 import fit_case, load_table1
 
 T = np.linspace(0.0, 2.0, 200)
@@ -68,14 +69,16 @@ def test_an_uphill_start_ends_unconverged_at_the_best_point_seen():
         assert out.message in ("no step lowers the cost", "evaluation limit reached")
 
 
+def _cold_then_next(sc):
+    """Cold instrument fits of Table 1's noise seeds 0 and 1: ``(fit of 0, data of 1, fit of 1)``."""
+    previous = fit_case(sc, table1_flight(sc, 0), "instrument")
+    data = table1_flight(sc, 1)
+    return previous, data, fit_case(sc, data, "instrument")
+
+
 def test_a_warm_table1_refit_takes_two_evaluations_and_matches_the_cold_fit():
     sc = load_table1()
-    fits = []
-    for seed in (0, 1):
-        sim = sc.run(seed=seed, noisy=True)
-        data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
-        fits.append((data, fit_case(sc, data, "instrument")))
-    (_, previous), (data, cold) = fits
+    previous, data, cold = _cold_then_next(sc)
     warm = refit(previous, data, weights=sc.fit["weights"])
     assert warm.converged and "sigma" in warm.message, warm.message
     assert warm.evaluations <= 3 and warm.evaluations < cold.evaluations, (warm.evaluations, cold.evaluations)
@@ -90,12 +93,7 @@ def test_a_refit_on_the_same_grid_reads_the_residuals_at_the_previous_solution_f
     # a cold fit may end on a chord step: its last Jacobian one short step before its solution,
     # whose outputs it holds; on the same grid the refit's first residuals need no evaluation
     sc = load_table1()
-    fits = []
-    for seed in (0, 1):
-        sim = sc.run(seed=seed, noisy=True)
-        data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
-        fits.append((data, fit_case(sc, data, "instrument")))
-    (_, previous), (data, _) = fits
+    previous, data, _ = _cold_then_next(sc)
     lin = previous.linearisation
     assert not np.array_equal(lin.theta, lin.solution[0])      # the case: a Jacobian off the solution
     warm = refit(previous, data, weights=sc.fit["weights"])
@@ -108,8 +106,7 @@ def test_a_cold_fit_hands_on_a_jacobian_from_within_reach_of_its_solution():
     # the Jacobian kept for the covariance and later refits is evaluated again nearer
     sc = load_table1()
     for seed in (0, 3):
-        sim = sc.run(seed=seed, noisy=True)
-        cold = fit_case(sc, FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle), "instrument")
+        cold = fit_case(sc, table1_flight(sc, seed), "instrument")
         assert cold.converged
         sigma = np.array([cold.sigma(n) for n in cold.free_names])
         x = np.array([cold.value(n) for n in cold.free_names])
@@ -137,8 +134,7 @@ def test_a_chord_step_ends_a_warm_fit_without_a_last_jacobian_and_agrees_with_a_
 
 def test_a_refit_from_a_collapsed_start_falls_back_to_the_trust_region_and_converges():
     sc = load_table1()
-    sim = sc.run(seed=2, noisy=True)
-    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    data = table1_flight(sc, 2)
     cold = fit_case(sc, data, "instrument")
     bad = cold.parameters.with_values({"Cma": -0.02, "Cza": -0.02})
     warm = refit(replace(cold, parameters=bad), data, weights=sc.fit["weights"])
@@ -150,12 +146,11 @@ def test_a_refit_from_a_collapsed_start_falls_back_to_the_trust_region_and_conve
 
 def test_the_previous_jacobian_serves_only_on_the_same_grid():
     sc = load_table1()
-    sim = sc.run(seed=3, noisy=True)
-    data = FlightData(sim.t, sim.y, sim.V, sim.qbar, sim.p, sc.vehicle)
+    data = table1_flight(sc, 3)
     first = fit_case(sc, data, "instrument")
     lin = first.linearisation
     assert lin is not None and lin.serves(data, first.parameters)
-    other = FlightData(sim.t, sim.y, sim.V * 1.001, sim.qbar, sim.p, sc.vehicle)   # other conditions
+    other = FlightData(data.t, data.y, data.V * 1.001, data.qbar, data.p, sc.vehicle)   # other conditions
     assert not lin.serves(other, first.parameters)
     again = refit(first, other, weights=sc.fit["weights"])
     assert again.converged and again.iterations >= 1    # a Jacobian of its own
