@@ -25,6 +25,13 @@ window in steady state.  An update declines where it cannot be trusted (see
 :meth:`RecursiveWindows.update`), and the service's worker
 (:mod:`service.worker`) also fits a window exactly where the update's misfit
 rises; the recursion then starts again from that exact fit.
+
+Where later samples are already at hand (a replay, or a live worker that has
+fallen behind), an update propagates them too, up to :data:`AHEAD` window
+lengths past its window, and keeps their linear models for the windows that
+follow: one propagation serves several windows, whose fixed cost is most of
+a short one's.  Those samples are then linearised at this window's estimate
+instead of their own predecessor's.
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from .parameters import ParameterSet
 from .predict import _predict_linear, predict
 from .results import FitResult, channel_stats
 from .rigid_body import STATE_NAMES
-from .slide import same_conditions, shared_start, stack_times, state_change_inverse
+from .slide import SAME_TIME, same_conditions, shared_start, stack_times, state_change_inverse
 from .start import residual_floor
 from .vehicle import FlightData
 
@@ -57,6 +64,15 @@ factor is declined.  Nine tenths of the samples are shared, so the sigmas move b
 window (99th percentile 23-32 % on the pipeline benchmark's flight, 3 seeds); a jump means a
 parameter the data hardly determine, whose linear model, and sigma, depend on where it was
 taken: an exact fit is the answer there."""
+
+
+AHEAD = 1.0
+"""Window lengths of later samples, when at hand, that an update propagates past its window
+(:meth:`RecursiveWindows.update`'s ``ahead``).  A propagation costs about 1.2 ms before it
+touches a sample and 8.5 us a sample (the pipeline benchmark's model), so 20 new samples
+a window cost about 1.4 ms alone and 0.3 ms as a tenth of 0.2 s propagated at once.  A later
+window's estimate moves from the one its samples were linearised at by a few of its sigmas at
+most over a window length, and the linear models bend by far less than their scatter there."""
 
 
 class RecursiveWindows:
@@ -108,13 +124,20 @@ class RecursiveWindows:
         theta = np.array(x, dtype=float)
         self._commit(theta, np.array([c.sigma for c in result.channels.values()], dtype=float),
                      np.sqrt(np.clip(np.diag(result.covariance), 0, None)), result.parameters,
-                     J, S, sol.y - J @ theta, sol.states - S @ theta, (t, V, qbar, p))
+                     J, S, sol.y - J @ theta, sol.states - S @ theta, (t, V, qbar, p), t.size)
 
-    def _commit(self, theta, sigma, sigmas, params, J, S, y0, z0, grid) -> None:
-        """The current window: ``y(theta) = y0 + J theta``, ``z(theta) = z0 + S theta`` on ``grid``."""
+    def _commit(self, theta, sigma, sigmas, params, J, S, y0, z0, grid, window: int) -> None:
+        """The current window: ``y(theta) = y0 + J theta``, ``z(theta) = z0 + S theta`` on ``grid``,
+        whose first ``window`` samples are the window's and the rest propagated ahead."""
         self.theta, self.sigma, self._sigmas, self.params = theta, sigma, sigmas, params
         self._J, self._S, self._y0, self._z0 = J, S, y0, z0      # (N, 4, P), (N, nz, P), (N, 4), (N, nz)
         self._t, self._V, self._qbar, self._p = (np.asarray(a, dtype=float) for a in grid)
+        self._window = window
+
+    @property
+    def known_until(self) -> float:
+        """Time (s) of the last sample with a linear model: the window's last, or one propagated ahead."""
+        return float(self._t[-1])
 
     @staticmethod
     def applies(result: FitResult) -> bool:
@@ -132,40 +155,74 @@ class RecursiveWindows:
     def _decline(self, reason: str) -> None:
         self.declined = reason
 
-    def update(self, data: FlightData) -> FitResult | None:
+    def _known(self, data: FlightData, m: int) -> int:
+        """How many rows from ``m`` on to keep: the window's shared ones, and those propagated
+        ahead where, as far as ``data`` goes, they are its next samples in its conditions."""
+        shared = self._window - m
+        rows = self._t.size - m
+        k = min(rows, data.n)
+        if k <= shared:
+            return shared
+        if np.max(np.abs(self._t[m:m + k] - data.t[:k])) > SAME_TIME or not same_conditions(
+                (self._V[:m + k], self._qbar[:m + k], self._p[:m + k]), data, m, rtol=CONDITIONS_RTOL):
+            return shared
+        return rows
+
+    def update(self, data: FlightData, ahead: FlightData | None = None) -> FitResult | None:
         """The next window's fit, or None (and :attr:`declined` says why).
 
         ``data`` must start inside the current window, on its samples and in
         its conditions, for the same vehicle, and end after it.  Only its new
         samples are propagated (from the current solution, with
-        sensitivities); the window's estimate is then one Gauss-Newton step
-        on the linear models of all its outputs, which is their minimum.
-        Declined, and nothing changed, where the window does not continue
-        the current one (on its samples, in their conditions), where the
-        propagation or the step is not finite, where the step reaches a
-        parameter's bound, or where a coefficient's sigma jumps
-        (:data:`SIGMA_JUMP`).
+        sensitivities), unless an earlier update propagated them ahead; the
+        window's estimate is then one Gauss-Newton step on the linear models
+        of all its outputs, which is their minimum.  Declined, and nothing
+        changed, where the window does not continue the current one (on its
+        samples, in their conditions), where the propagation or the step is
+        not finite, where the step reaches a parameter's bound, or where a
+        coefficient's sigma jumps (:data:`SIGMA_JUMP`).
+
+        ``ahead``: samples that follow ``data``, at hand already.  Where the
+        new samples have to be propagated, these are propagated with them, up
+        to :data:`AHEAD` window lengths past ``data``, and the next windows
+        take their linear models from there: samples propagated ahead whose
+        times or conditions a later window does not share are propagated
+        again.
         """
         t0 = time.perf_counter()
         self.declined = None
-        m = shared_start(self._t, data) if data.vehicle == self._vehicle else None
+        nw = self._window
+        grid = (self._t, self._V, self._qbar, self._p)
+        m = shared_start(self._t[:nw], data) if data.vehicle == self._vehicle else None
         if m is None:
             return self._decline("the window does not continue the previous one on its samples")
-        if not same_conditions((self._V, self._qbar, self._p), data, m, rtol=CONDITIONS_RTOL):
+        if not same_conditions(tuple(a[:nw] for a in grid[1:]), data, m, rtol=CONDITIONS_RTOL):
             return self._decline("the flight conditions of the shared samples changed")
-        shared = self._t.size - m
+        shared = nw - m
+        known = self._known(data, m)                # rows from m on that data goes on with
         theta = self.theta
-        start = (self._z0[-1] + self._S[-1] @ theta, self._S[-1])
-        tail = data.samples_from(shared - 1)
-        with np.errstate(over="ignore", invalid="ignore"):
-            on, _ = _predict_linear(self.model, self.params, tail, theta, True, start=start)
-        if not (np.all(np.isfinite(on.y)) and np.all(np.isfinite(on.jac))):
-            return self._decline("the new samples' propagation is not finite")
-        jac, sens = on.jac[1:], on.sensitivities[1:]
-        J = np.concatenate((self._J[m:], jac))
-        S = np.concatenate((self._S[m:], sens))
-        y0 = np.concatenate((self._y0[m:], on.y[1:] - stack_times(jac, theta)))
-        z0 = np.concatenate((self._z0[m:], on.states[1:] - stack_times(sens, theta)))
+        J, S, y0, z0 = (a[m:m + known] for a in (self._J, self._S, self._y0, self._z0))
+        grid = tuple(a[m:m + known] for a in grid)
+        beyond = 0
+        if known < data.n:
+            full = _followed(data, ahead, AHEAD * (data.t[-1] - data.t[0]))
+            last = m + known - 1
+            start = (self._z0[last] + self._S[last] @ theta, self._S[last])
+            with np.errstate(over="ignore", invalid="ignore"):
+                on, _ = _predict_linear(self.model, self.params, full.samples_from(known - 1), theta, True,
+                                        start=start)
+            if not (np.all(np.isfinite(on.y)) and np.all(np.isfinite(on.jac))):
+                return self._decline("the new samples' propagation is not finite")
+            jac, sens = on.jac[1:], on.sensitivities[1:]
+            J, S = np.concatenate((J, jac)), np.concatenate((S, sens))
+            y0 = np.concatenate((y0, on.y[1:] - stack_times(jac, theta)))
+            z0 = np.concatenate((z0, on.states[1:] - stack_times(sens, theta)))
+            grid = tuple(np.concatenate((a, b[known:])) for a, b in zip(grid, (full.t, full.V, full.qbar, full.p)))
+            beyond = full.n - data.n
+        n, earlier = data.n, min(known, data.n) - shared
+        message = f"recursive update: {n - shared} new samples propagated"
+        if earlier or beyond:
+            message += f" ({earlier} of them ahead, earlier; {beyond} ahead now)"
         # the initial state at the new first sample: (theta, s) -> (theta, s')
         Dinv = state_change_inverse(S[0], self._states)
         if Dinv is None:
@@ -176,22 +233,23 @@ class RecursiveWindows:
         y0 = y0 + stack_times(J, theta) - stack_times(Jm, moved)
         z0 = z0 + stack_times(S, theta) - stack_times(Sm, moved)
         J, S = Jm, Sm
+        Jw, y0w = J[:n], y0[:n]                     # the window's rows (the rest are ahead)
         # the minimum of the linear models: one Gauss-Newton step, weighted by the last sigmas
         inv = 1.0 / self.sigma
-        rows = (J * inv[None, :, None]).reshape(-1, theta.size)
-        r = ((data.y - y0 - stack_times(J, moved)) * inv).ravel()
+        rows = (Jw * inv[None, :, None]).reshape(-1, theta.size)
+        r = ((data.y - y0w - stack_times(Jw, moved)) * inv).ravel()
         step = lstsq(rows, r, check_finite=False, lapack_driver="gelsy")[0]   # QR with pivoting
         x = moved + step
         out = (x <= self._lo) | (x >= self._hi)
         if np.any(out):
             return self._decline(f"the step reaches the bounds of {', '.join(np.array(self.names)[out])}")
-        y = y0 + stack_times(J, x)
+        y = y0w + stack_times(Jw, x)
         e = data.y - y
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):
             return self._decline("the step is not finite")
         sig = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), residual_floor(data.y))
         warnings: list[str] = []
-        cov, cov_coloured = covariances(J, e, sig, self.names, warnings)
+        cov, cov_coloured = covariances(Jw, e, sig, self.names, warnings)
         sigmas = np.sqrt(np.clip(np.diag(cov), 0, None))
         c = self._coefficients
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -201,15 +259,27 @@ class RecursiveWindows:
             return self._decline(f"the sigma of {self.names[worst]} jumped from {self._sigmas[worst]:.3g} "
                                  f"to {sigmas[worst]:.3g}")
         fitted = with_estimates(self.params, x, cov, self._lo, self._hi, warnings)
-        states = z0 + stack_times(S, x)
-        grid = (data.t, data.V, data.qbar, data.p)
-        self._commit(x, sig, sigmas, fitted, J, S, y0, z0, grid)
+        states = z0[:n] + stack_times(S[:n], x)
+        self._commit(x, sig, sigmas, fitted, J, S, y0, z0, grid, n)
         # no linearisation: its outputs are the linear models', not a propagation at x, so an exact
         # refit from this result must not slide them on as if they were (estimator.slide)
         return FitResult(
             model=self.model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
             t=data.t, y=data.y, prediction=y, channels=channel_stats(data.y, e, sig),
             converged=True, iterations=1, evaluations=1, cost=0.5 * float(np.sum((e / sig) ** 2)),
-            message=f"recursive update: {data.n - shared} new samples propagated",
+            message=message,
             passes=1, weighting=self.weighting, fit_seconds=time.perf_counter() - t0,
             warnings=tuple(warnings), states=states[:, :4].copy())
+
+
+def _followed(data: FlightData, ahead: FlightData | None, span: float) -> FlightData:
+    """``data`` and then the samples of ``ahead`` up to ``span`` seconds past its end."""
+    if ahead is None:
+        return data
+    if ahead.vehicle != data.vehicle or not ahead.t[0] > data.t[-1]:
+        raise DataError("the samples ahead must follow the window's, for the same vehicle")
+    k = int(np.searchsorted(ahead.t, data.t[-1] + span + SAME_TIME, side="right"))
+    if k == 0:
+        return data
+    return FlightData(*(np.concatenate((getattr(data, f), getattr(ahead, f)[:k])) for f in ("t", "y", "V", "qbar", "p")),
+                      data.vehicle)

@@ -43,7 +43,7 @@ from estimator.errors import DataError, FitError, SpinfitError
 from estimator.fit import fit, parameters_for, refit
 from estimator.model import Model
 from estimator.parameters import ParameterSet
-from estimator.recursive import RecursiveWindows
+from estimator.recursive import AHEAD, RecursiveWindows
 from estimator.results import FitResult, misfit
 from estimator.rigid_body import STATE_NAMES
 from estimator.start import initial_state, noise_floor
@@ -372,18 +372,39 @@ class WindowWorker:
         t, y = self._imu.between(a, a + self.window)
         if t.size < MIN_SAMPLES:
             raise DataError(f"window {a:.3f} s holds {t.size} IMU samples; at least {MIN_SAMPLES} are needed")
-        ft, fv = self._flight.t, self._flight.values
+        ft = self._flight.t
         if ft.size == 0:
             raise DataError("no flight-condition frames (/flight) have arrived")
         tol = self._flight.median_interval() or self.window
         if ft[0] > t[0] + tol:
             raise DataError(f"flight conditions start at {ft[0]:.3f} s, after the window's first sample at {t[0]:.3f} s")
+        return self._with_conditions(t, y)
+
+    def _with_conditions(self, t: np.ndarray, y: np.ndarray) -> FlightData:
+        ft, fv = self._flight.t, self._flight.values
         cond = [np.interp(t, ft, fv[:, i]) for i in range(3)]
         return FlightData(t, y, cond[0], cond[1], cond[2], self.vehicle)
 
+    def _ahead(self, k: int, ready: int, data: FlightData) -> FlightData | None:
+        """The samples after window ``k`` that the ready windows up to ``ready`` hold, up to
+        :data:`estimator.recursive.AHEAD` window lengths, where the recursion will propagate
+        the window's new samples (it takes these with them); else None."""
+        recursion = self._recursion          # the fit thread's own: this runs in that thread
+        if recursion is None or recursion.known_until >= data.t[-1] - TIME_TOL or ready <= k:
+            return None
+        a = self._start_of(k) + self.window - TIME_TOL
+        t, y = self._imu.between(a, min(self._start_of(ready) + self.window, a + AHEAD * self.window) - TIME_TOL)
+        if t.size < 2:
+            return None
+        try:
+            return self._with_conditions(t, y)
+        except DataError:                    # the window's own fit says what is wrong, if anything
+            return None
+
     def _take_job(self):
         """The next window to fit, or None (under the lock)."""
-        if self._t0 is None or self._next > self._ready():
+        ready = self._ready()
+        if self._t0 is None or self._next > ready:
             return None
         k = self._next
         self._next += 1
@@ -391,8 +412,9 @@ class WindowWorker:
         try:
             data = self._window_data(k)
         except DataError as exc:
-            return k, exc, None, None, None, None, ready_wall
-        return k, data, self._model, self._template, self._keep, self._version, ready_wall
+            return k, exc, None, None, None, None, ready_wall, None
+        return k, data, self._model, self._template, self._keep, self._version, ready_wall, \
+            self._ahead(k, ready, data)
 
     # -- the fit thread ------------------------------------------------------------------
     def _run(self) -> None:
@@ -421,12 +443,12 @@ class WindowWorker:
             self._emit("error", self.last_error)
 
     def _do(self, job, prev) -> None:
-        k, data, model, template, keep, version, ready_wall = job
+        k, data, model, template, keep, version, ready_wall, ahead = job
         if isinstance(data, DataError):
             self._failed(k, str(data))
             return
         try:
-            fitted, start, fallback, m = self._fit(model, template, keep, data, prev)
+            fitted, start, fallback, m = self._fit(model, template, keep, data, prev, ahead)
         except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             self._failed(k, f"{type(exc).__name__}: {exc}" if not isinstance(exc, SpinfitError) else str(exc))
             return
@@ -461,15 +483,15 @@ class WindowWorker:
             self.last_error = f"window {k}: {reason}"
         self._emit("warning", f"window {k} not fitted: {reason}")
 
-    def _fit(self, model: Model, template: ParameterSet, keep, data: FlightData, prev):
+    def _fit(self, model: Model, template: ParameterSet, keep, data: FlightData, prev, ahead=None):
         """A recursive update or a warm start from ``prev`` if it can, else a fresh fit;
-        ``(fit, start, fallback, misfit)``."""
+        ``(fit, start, fallback, misfit)``.  ``ahead``: the samples that follow, for the recursion."""
         scale = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
         floor = np.maximum(noise_floor(data.y), 1e-9 * scale + 1e-15)
         fallback = None
         recursion, self._recursion = self._recursion, None
         if recursion is not None and prev is not None and prev[0].fit.model.effects == model.effects:
-            updated = recursion.update(data)
+            updated = recursion.update(data, ahead)
             if updated is None:
                 fallback = f"recursive update declined: {recursion.declined}"
             else:

@@ -128,3 +128,55 @@ def test_only_linear_undelayed_ml_fits_with_every_state_free_start_a_recursion(c
         assert not RecursiveWindows.applies(result)
         with pytest.raises(DataError, match="cannot be continued recursively"):
             RecursiveWindows(result)
+
+
+def _ahead_of(data: FlightData, k: int, n: int) -> FlightData:
+    """The ``n`` samples after window ``k``."""
+    s = slice(k * STEP + N, k * STEP + N + n)
+    return FlightData(data.t[s], data.y[s], data.V[s], data.qbar[s], data.p[s], data.vehicle)
+
+
+def test_samples_propagated_ahead_serve_the_next_windows_to_the_same_estimates(chains, monkeypatch):
+    data, _, exact, rec, _ = chains
+    recursion = RecursiveWindows(exact[10])                   # window 11, fitted exactly
+    spans = []
+    real = recursive_module._predict_linear
+    monkeypatch.setattr(recursive_module, "_predict_linear",
+                        lambda model, pset, d, *a, **k: spans.append((d.n, d.t[0])) or real(model, pset, d, *a, **k))
+    out = [recursion.update(window(data, k), _ahead_of(data, k, 2 * N)) for k in range(12, 42)]
+    assert all(r is not None for r in out)
+    # AHEAD = 1: the new samples and the next 199 (0.199 s); nine windows without a propagation,
+    # then one short of its last sample, which goes on from the last sample reached, and so on
+    reached = 12 * STEP + N - 1 + N - 1
+    assert [n for n, _ in spans] == [1 + STEP + N - 1, 1 + 1 + N - 1, 1 + 1 + N - 1]
+    assert [t for _, t in spans] == [data.t[11 * STEP + N - 1], data.t[reached], data.t[reached + N]]
+    assert out[0].message == "recursive update: 20 new samples propagated (0 of them ahead, earlier; 199 ahead now)"
+    assert out[1].message == "recursive update: 20 new samples propagated (20 of them ahead, earlier; 0 ahead now)"
+    # against the chain that propagates every window's new samples at its predecessor's estimate
+    same = rec[11:41]
+    d = (_table(out, "value") - _table(same, "value")) / _table(same, "sigma")
+    assert np.max(np.abs(d)) < 0.05, dict(zip(COEFFICIENTS, np.abs(d).max(axis=0).round(4)))
+    ratio = _table(out, "sigma") / _table(same, "sigma")
+    assert np.all(np.abs(ratio - 1.0) < 0.01), np.abs(ratio - 1).max(axis=0)
+    d = (_table(out, "value") - _table(exact[11:41], "value")) / _table(exact[11:41], "sigma")
+    assert np.max(np.abs(d)) < 0.5
+
+
+def test_samples_propagated_ahead_in_other_conditions_are_propagated_again(chains, monkeypatch):
+    data, _, exact, _, _ = chains
+    recursion = RecursiveWindows(exact[10])
+    sizes = []
+    real = recursive_module._predict_linear
+    monkeypatch.setattr(recursive_module, "_predict_linear",
+                        lambda model, pset, d, *a, **k: sizes.append(d.n) or real(model, pset, d, *a, **k))
+    assert recursion.update(window(data, 12), _ahead_of(data, 12, N)) is not None
+    assert recursion.known_until == pytest.approx(data.t[12 * STEP + 2 * N - 2])
+    w = window(data, 13)
+    qbar = w.qbar.copy()
+    qbar[N - STEP:] *= 1 + 1e-2               # the new samples' conditions, as propagated ahead, moved
+    out = recursion.update(FlightData(w.t, w.y, w.V, qbar, w.p, w.vehicle))
+    assert out is not None and sizes == [1 + STEP + N - 1, 1 + STEP]
+    assert out.message == "recursive update: 20 new samples propagated"
+    assert recursion.known_until == pytest.approx(w.t[-1])
+    with pytest.raises(DataError, match="must follow the window"):
+        RecursiveWindows(exact[10]).update(window(data, 12), window(data, 12))

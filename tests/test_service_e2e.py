@@ -277,7 +277,7 @@ def test_the_recursive_estimator_end_to_end_over_a_pty_rest_and_rerun(tmp_path):
     assert diagnosis["window"]["refitted"] is True and diagnosis["adequate"], diagnosis["summary"]
     assert [w["start"] for w in windows] == ["cold"] + ["recursive"] * 29
     for w in windows[1:]:
-        assert w["message"] == "recursive update: 25 new samples propagated" and w["samples"] == 250
+        assert w["message"].startswith("recursive update: 25 new samples propagated") and w["samples"] == 250
         for name in CHECKED:
             p = w["parameters"][name]
             assert p["sigma"] > 0 and abs(p["value"] - truth[name]) < 4 * p["sigma"], (w["t_start"], name, p)

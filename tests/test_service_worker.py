@@ -360,16 +360,26 @@ def test_windows_that_reach_the_rerun_sink_together_are_logged_as_columns(flight
     np.testing.assert_allclose(np.sort(t), covered, atol=1e-9)       # every sample once
 
 
-def test_recursive_windows_follow_the_exact_ones_propagating_only_their_new_samples(flight):
+def test_recursive_windows_follow_the_exact_ones_propagating_each_sample_once(flight, monkeypatch):
+    import estimator.recursive as recursive_module
     _, frames, truth = flight
     kw = dict(max_backlog=1000, window=0.25, step=0.025)
     exact = fitted_worker(frames, **kw).results()
+    spans = []                                # each propagation's first and last sample time
+    real = recursive_module._predict_linear
+    monkeypatch.setattr(recursive_module, "_predict_linear",
+                        lambda m, p, d, *a, **k: spans.append((d.t[0], d.t[-1])) or real(m, p, d, *a, **k))
     w = fitted_worker(frames, estimator="recursive", **kw)
     rec = w.results()
     assert [r.start for r in rec] == ["cold"] + ["recursive"] * 50
     stats = w.stats()
     assert (stats["recursive"], stats["cold"], stats["fallbacks"], stats["failed"]) == (50, 1, 0, 0)
-    assert all(r.summary["message"] == "recursive update: 25 new samples propagated" for r in rec[1:])
+    assert all(r.summary["message"].startswith("recursive update: 25 new samples propagated") for r in rec[1:])
+    # every window's samples at hand: each propagation takes up to a window length ahead, and goes on
+    # from the last sample of the one before, so every sample is propagated once
+    assert spans[0][0] == pytest.approx(rec[0].t_end, abs=1e-9) and spans[-1][1] >= rec[-1].t_end - 1e-9
+    assert all(b[0] == pytest.approx(a[1], abs=1e-9) for a, b in zip(spans, spans[1:]))
+    assert len(spans) <= 7                    # 50 windows of 25 new samples, 250 at a time (and 25)
     for a, b in zip(rec[1:], exact[1:]):
         assert (a.t_start, a.t_end) == (b.t_start, b.t_end)
         for n in ("Cma", "Cza", "Cmq", "q0"):
