@@ -256,7 +256,8 @@ def recursive_breakdown(window: float, step: float):
              (recursive_module, "covariances", "covariances (plain and coloured)"),
              (recursive_module, "with_estimates", "parameter set with the estimates"),
              (recursive_module, "channel_stats", "channel statistics"),
-             (recursive_module, "lstsq", "the step (least squares)"),
+             (recursive_module, "gram", "the channels' information (J_c^T J_c)"),
+             (recursive_module, "information_inverse", "the step (normal equations)"),
              (worker_module, "noise_floor", "the worker's noise floor (misfit test)"),
              (results_module.FitResult, "to_dict", "REST summary"),
              (worker_module, "finite", "REST summary's NaN pass")]
@@ -269,11 +270,11 @@ def recursive_breakdown(window: float, step: float):
     worker, _ = worker_alone(rec, window, step, estimator="recursive")
     n = worker.stats()["fitted"]
     sec = timers.seconds
-    inside = sum(sec[k] for _, _, k in parts[:5])
-    outside = sum(sec[k] for _, _, k in parts[5:])
-    rows = [(k, sec[k]) for _, _, k in parts[:5]]
+    inside = sum(sec[k] for _, _, k in parts[:6])
+    outside = sum(sec[k] for _, _, k in parts[6:])
+    rows = [(k, sec[k]) for _, _, k in parts[:6]]
     rows.append(("rest of the update (linear models, change of variables, result)", sec["update"] - inside))
-    rows += [(k, sec[k]) for _, _, k in parts[5:]]
+    rows += [(k, sec[k]) for _, _, k in parts[6:]]
     exact = "exact fits (first window, fallbacks)"
     data = "window data (copied out, conditions interpolated)"
     rows += [(exact, sec[exact]), (data, sec[data]),

@@ -170,12 +170,13 @@ def white_variances(K, m, w, seen, Aplus, n):
     with ``K_c = J_c^T J_c`` and ``m_c = J_c^T 1``: one ``C x C`` solve.  Where it has no
     positive solution within ``MAX_GAIN`` of ``seen`` (as many parameters as samples), ``seen``.
     """
+    C = K.shape[0]
     AK = Aplus @ K                                               # (C, P, P)
-    own = np.einsum("cpp->c", AK)
-    cross = np.einsum("dpq,cqp->cd", AK, AK)                     # tr(A+ K_d A+ K_c)
+    own = np.trace(AK, axis1=1, axis2=2)
+    cross = AK.transpose(0, 2, 1).reshape(C, -1) @ AK.reshape(C, -1).T   # [c, d] = tr(A+ K_d A+ K_c)
     Am = m @ Aplus                                               # (C, P)
-    own_m = np.einsum("cp,cp->c", Am, m)
-    cross_m = np.einsum("cp,dpq,cq->cd", Am, K, Am)              # m_c A+ K_d A+ m_c
+    own_m = np.sum(Am * m, axis=1)
+    cross_m = np.sum((Am @ K) * Am, axis=2).T                    # [c, d] = m_c A+ K_d A+ m_c
     M = np.diag(n - 2 * w * own) + cross * (w * w)[None, :]
     U = np.diag(n - 2 * w * own_m) + cross_m * (w * w)[None, :]
     try:
@@ -248,8 +249,14 @@ def information_inverse(A: np.ndarray):
     return (U * winv) @ U.T / dd, U[:, bad], d
 
 
+def gram(J: np.ndarray) -> np.ndarray:
+    """``(C, P, P)``: each channel's ``J_c^T J_c`` of the sensitivities ``J`` (N, C, P)."""
+    Jt = J.transpose(1, 0, 2)
+    return np.matmul(Jt.transpose(0, 2, 1), Jt)
+
+
 def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray,
-                         Aplus: np.ndarray | None = None) -> ColouredInformation:
+                         Aplus: np.ndarray | None = None, K: np.ndarray | None = None) -> ColouredInformation:
     """The middle ``B`` of the sandwich covariance ``A^-1 B A^-1``.
 
     Parameters
@@ -262,6 +269,8 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray,
         Residuals.
     Aplus : ndarray (P, P), optional
         :func:`information_inverse` of ``sum_c w_c J_c^T J_c``, when the fit has it.
+    K : ndarray (C, P, P), optional
+        :func:`gram` of ``J``, when the fit has it.
 
     Returns
     -------
@@ -273,17 +282,17 @@ def coloured_information(J: np.ndarray, w: np.ndarray, e: np.ndarray,
         absorbs then hardly tells the noise), the iterate that came closest.
     """
     N, C, P = J.shape
-    Jt = np.ascontiguousarray(J.transpose(1, 0, 2))                 # (C, N, P)
+    K = gram(J) if K is None else K
     if Aplus is None:
-        Aplus = information_inverse((w[:, None, None] * Jt).reshape(-1, P).T @ Jt.reshape(-1, P))[0]
+        Aplus = information_inverse((w @ K.reshape(C, -1)).reshape(P, P))[0]
     first = autocovariances(e, min(MAX_ORDER, N // 10) + 1)          # (lags, C)
     orders = ar_orders(first, N)
     lags = int(orders.max()) + 1
     seen = first[:lags]
     if lags == 1:                         # white residuals on every channel: a linear system
-        K = np.swapaxes(Jt, 1, 2) @ Jt
-        s2 = white_variances(K, Jt.sum(axis=1), w, seen[0], Aplus, N)
+        s2 = white_variances(K, J.sum(axis=0), w, seen[0], Aplus, N)
         return ColouredInformation(((w * w * s2) @ K.reshape(C, -1)).reshape(P, P), (0,) * C, s2, 0.0)
+    Jt = np.ascontiguousarray(J.transpose(1, 0, 2))                 # (C, N, P)
     own = np.arange(lags)[:, None] <= orders[None, :]               # each channel's own lags
     cols = np.concatenate((w[:, None, None] * Jt, np.ones((C, N, 1))), axis=2)   # w J and 1
     wJ = cols[:, :, :P].reshape(-1, P)

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .coloured import coloured_information, information_inverse
+from .coloured import coloured_information, gram, information_inverse
 from .parameters import ParameterSet
 
 
-def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings: list):
+def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings: list,
+                K: np.ndarray | None = None):
     """The parameters' covariance, plain and for coloured residuals.
 
     Parameters
@@ -27,6 +28,8 @@ def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings
         The free parameters.
     warnings : list
         Appended to: unidentified parameters, approximate coloured sigmas.
+    K : ndarray (C, P, P), optional
+        :func:`estimator.coloured.gram` of ``jac``, when the caller has it.
 
     Returns
     -------
@@ -34,16 +37,16 @@ def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings
         The sandwich ``A^-1 B A^-1`` with white residuals of each channel's
         variance, and with autoregressive ones (:mod:`estimator.coloured`).
     """
-    N, _, P = jac.shape
-    R = np.mean(e ** 2, axis=0)
-    inv = np.where(np.isfinite(sig), 1.0 / sig, 0.0)
-    rows = (jac * inv[None, :, None]).reshape(-1, P)
-    A = rows.T @ rows
-    B = (rows * np.tile(R * inv ** 2, N)[:, None]).T @ rows
+    N, C, P = jac.shape
+    R = np.sum(e * e, axis=0) / N
+    w = np.where(np.isfinite(sig), 1.0 / sig, 0.0) ** 2
+    K = gram(jac) if K is None else K                 # (C, P, P): each channel's J_c^T J_c
+    A = (w @ K.reshape(C, -1)).reshape(P, P)
+    B = ((w * w * R) @ K.reshape(C, -1)).reshape(P, P)
     Ainv, unidentified, Aplus = _pinv(A, names)
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))
-    colour = coloured_information(jac, inv ** 2, e, Aplus)
+    colour = coloured_information(jac, w, e, Aplus, K)
     if colour.approximate:
         warnings.append(f"coloured sigmas approximate: the residuals' noise model misses their "
                         f"autocovariance by {colour.miss:.0%} of the variance (a correlation time "

@@ -183,13 +183,7 @@ class ParameterSet(Mapping[str, Entry]):
 
     def resolved(self) -> "ParameterSet":
         """Recompute tied values from their sources."""
-        entries = list(self.entries)
-        for i, e in enumerate(entries):
-            if e.tie is not None:
-                src = self[e.tie.source]
-                sigma = None if src.sigma is None else abs(e.tie.factor) * src.sigma
-                entries[i] = Entry(e.declaration, e.tie.factor * src.value, e.free, e.tie, sigma)
-        return ParameterSet(tuple(entries))
+        return ParameterSet(tuple(_resolved(list(self.entries), self._index)))
 
     def with_value(self, name: str, value: float) -> "ParameterSet":
         """Set a value (checked against the bounds); ties follow."""
@@ -230,7 +224,7 @@ class ParameterSet(Mapping[str, Entry]):
                                      f"({e.declaration.unit})")
             sigma = float(sigmas[k]) if k in sigmas else e.sigma
             entries[self._index[k]] = Entry(e.declaration, v, e.free, e.tie, sigma)
-        return ParameterSet(tuple(entries)).resolved()
+        return ParameterSet(tuple(_resolved(entries, self._index)))
 
     def clipped(self, values: Mapping[str, float]) -> dict[str, float]:
         """``values`` moved into their parameters' bounds (for :meth:`with_values`)."""
@@ -276,3 +270,14 @@ class ParameterSet(Mapping[str, Entry]):
                     e = replace(e, tie=None, free=False)
                 entries.append(e)
         return ParameterSet(tuple(entries))
+
+
+def _resolved(entries: list, index: Mapping[str, int]) -> list:
+    """``entries`` (changed in place and returned) with each tied value and sigma recomputed
+    from its source's (``index``: name -> position; a source is never tied itself)."""
+    for i, e in enumerate(entries):
+        if e.tie is not None:
+            src = entries[index[e.tie.source]]
+            sigma = None if src.sigma is None else abs(e.tie.factor) * src.sigma
+            entries[i] = Entry(e.declaration, e.tie.factor * src.value, e.free, e.tie, sigma)
+    return entries

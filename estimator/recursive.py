@@ -39,8 +39,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import lstsq
 
+from .coloured import gram, information_inverse
 from .covariance import covariances, with_estimates
 from .errors import DataError
 from .parameters import ParameterSet
@@ -155,18 +155,20 @@ class RecursiveWindows:
     def _decline(self, reason: str) -> None:
         self.declined = reason
 
-    def _known(self, data: FlightData, m: int) -> int:
-        """How many rows from ``m`` on to keep: the window's shared ones, and those propagated
-        ahead where, as far as ``data`` goes, they are its next samples in its conditions."""
+    def _known(self, data: FlightData, m: int) -> int | None:
+        """How many rows from ``m`` on to keep: all of them where, as far as ``data`` goes, they
+        are its samples in its conditions; else the window's shared ones, if they are in
+        ``data``'s conditions; else None."""
         shared = self._window - m
         rows = self._t.size - m
         k = min(rows, data.n)
-        if k <= shared:
-            return shared
-        if np.max(np.abs(self._t[m:m + k] - data.t[:k])) > SAME_TIME or not same_conditions(
-                (self._V[:m + k], self._qbar[:m + k], self._p[:m + k]), data, m, rtol=CONDITIONS_RTOL):
-            return shared
-        return rows
+        for n in ((k, shared) if k > shared else (shared,)):
+            if n > shared and np.max(np.abs(self._t[m + shared:m + n] - data.t[shared:n])) > SAME_TIME:
+                continue                     # the rows ahead are not data's next samples
+            if same_conditions((self._V[:m + n], self._qbar[:m + n], self._p[:m + n]), data, m,
+                               rtol=CONDITIONS_RTOL):
+                return rows if n > shared else shared
+        return None
 
     def update(self, data: FlightData, ahead: FlightData | None = None) -> FitResult | None:
         """The next window's fit, or None (and :attr:`declined` says why).
@@ -191,18 +193,16 @@ class RecursiveWindows:
         """
         t0 = time.perf_counter()
         self.declined = None
-        nw = self._window
-        grid = (self._t, self._V, self._qbar, self._p)
-        m = shared_start(self._t[:nw], data) if data.vehicle == self._vehicle else None
+        m = shared_start(self._t[:self._window], data) if data.vehicle == self._vehicle else None
         if m is None:
             return self._decline("the window does not continue the previous one on its samples")
-        if not same_conditions(tuple(a[:nw] for a in grid[1:]), data, m, rtol=CONDITIONS_RTOL):
-            return self._decline("the flight conditions of the shared samples changed")
-        shared = nw - m
         known = self._known(data, m)                # rows from m on that data goes on with
+        if known is None:
+            return self._decline("the flight conditions of the shared samples changed")
+        shared = self._window - m
         theta = self.theta
         J, S, y0, z0 = (a[m:m + known] for a in (self._J, self._S, self._y0, self._z0))
-        grid = tuple(a[m:m + known] for a in grid)
+        grid = tuple(a[m:m + known] for a in (self._t, self._V, self._qbar, self._p))
         beyond = 0
         if known < data.n:
             full = _followed(data, ahead, AHEAD * (data.t[-1] - data.t[0]))
@@ -234,11 +234,14 @@ class RecursiveWindows:
         z0 = z0 + stack_times(S, theta) - stack_times(Sm, moved)
         J, S = Jm, Sm
         Jw, y0w = J[:n], y0[:n]                     # the window's rows (the rest are ahead)
-        # the minimum of the linear models: one Gauss-Newton step, weighted by the last sigmas
-        inv = 1.0 / self.sigma
-        rows = (Jw * inv[None, :, None]).reshape(-1, theta.size)
-        r = ((data.y - y0w - stack_times(Jw, moved)) * inv).ravel()
-        step = lstsq(rows, r, check_finite=False, lapack_driver="gelsy")[0]   # QR with pivoting
+        # the minimum of the linear models: one Gauss-Newton step, weighted by the last sigmas, by the
+        # normal equations (their scaled information matrix is well conditioned: 77 in the median,
+        # 205 at most on the pipeline benchmark's flight), its pseudo-inverse as the covariance's
+        K = gram(Jw)
+        w = 1.0 / self.sigma ** 2
+        r = (data.y - y0w - stack_times(Jw, moved)) * w
+        step = information_inverse((w @ K.reshape(K.shape[0], -1)).reshape(theta.size, theta.size))[0] \
+            @ (Jw.reshape(-1, theta.size).T @ r.ravel())
         x = moved + step
         out = (x <= self._lo) | (x >= self._hi)
         if np.any(out):
@@ -249,7 +252,7 @@ class RecursiveWindows:
             return self._decline("the step is not finite")
         sig = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), residual_floor(data.y))
         warnings: list[str] = []
-        cov, cov_coloured = covariances(Jw, e, sig, self.names, warnings)
+        cov, cov_coloured = covariances(Jw, e, sig, self.names, warnings, K)
         sigmas = np.sqrt(np.clip(np.diag(cov), 0, None))
         c = self._coefficients
         with np.errstate(divide="ignore", invalid="ignore"):

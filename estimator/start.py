@@ -43,16 +43,32 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
     y = np.asarray(y, dtype=float)
     if y.shape[0] < 8:
         return np.zeros(y.shape[1])
-    d4 = np.diff(y, n=4, axis=0)
-    mad = np.median(np.abs(d4 - np.median(d4, axis=0)), axis=0) * 1.4826
+    d4 = y[4:] - 4.0 * (y[3:-1] + y[1:-3]) + 6.0 * y[2:-2] + y[:-4]
+    mad = _median(np.abs(d4 - _median(d4))) * 1.4826
     keep = (np.abs(d4) <= 5 * mad) | (mad <= 0)
-    return np.sqrt(np.sum(np.where(keep, d4 ** 2, 0.0), axis=0) / keep.sum(axis=0) / 70.0)
+    return np.sqrt(np.sum(np.where(keep, d4 * d4, 0.0), axis=0) / keep.sum(axis=0) / 70.0)
+
+
+def _median(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=0)`` for finite ``a``, without its cost per call."""
+    n = a.shape[0]
+    h = n // 2
+    if n % 2:
+        return np.partition(a, h, axis=0)[h]
+    part = np.partition(a, (h - 1, h), axis=0)
+    return 0.5 * (part[h - 1] + part[h])
+
+
+def spread(y: np.ndarray) -> np.ndarray:
+    """Per-channel standard deviation of ``y`` (N, C) about its mean."""
+    d = y - np.sum(y, axis=0) / y.shape[0]
+    return np.sqrt(np.sum(d * d, axis=0) / y.shape[0])
 
 
 def residual_floor(y: np.ndarray) -> np.ndarray:
     """The smallest residual scale per channel, 1e-8 of its spread: a noiseless
     channel still counts."""
-    return 1e-8 * np.sqrt(np.mean((y - y.mean(axis=0)) ** 2, axis=0)) + 1e-15
+    return 1e-8 * spread(y) + 1e-15
 
 
 def channel_sigmas(y: np.ndarray, weights=None) -> np.ndarray:

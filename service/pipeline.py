@@ -186,7 +186,8 @@ class Pipeline:
                 self.record.write_result(result)
             except Exception as exc:
                 self.events("error", f"--record: cannot write a result ({type(exc).__name__}: {exc})")
-        self.rerun.log_window(result, skipped=self.worker.stats()["skipped"])
+        if self.rerun.active:
+            self.rerun.log_window(result, skipped=self.worker.skipped)
 
     # -- status ------------------------------------------------------------------------
     def source_state(self) -> str:

@@ -306,7 +306,7 @@ class RerunSink:
                 self._logged_until = float(fit.t[new][-1])
         if parts:
             t, y, model, residual = (np.concatenate(a) for a in zip(*parts))
-            index = [rr.TimeColumn(TIMELINE, duration=t)]
+            index = [rr.TimeColumn(TIMELINE, duration=_durations(t))]
             for c, name in enumerate(CHANNELS):
                 for kind, values in (("measured", y[:, c]), ("model", model[:, c]), ("residual", residual[:, c])):
                     rec.send_columns(f"channels/{name}/{kind}", indexes=index,
@@ -321,7 +321,7 @@ class RerunSink:
                 rec.log(path, rr.Scalars(values[0]))
         else:
             for path, (times, values) in series.items():
-                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_durations(times))],
                                  columns=rr.Scalars.columns(scalars=values))
         self.windows += len(batch)
 
@@ -377,6 +377,12 @@ class RerunSink:
                 self.error = f"Rerun stream failed at the end ({type(exc).__name__}: {exc})"
                 if self.on_event is not None:
                     self.on_event("warning", self.error)
+
+
+def _durations(seconds) -> np.ndarray:
+    """Times in seconds as nanosecond durations, rounded: Rerun converts such an array at once,
+    where it would convert a list one value at a time (and a float array by truncation)."""
+    return np.rint(np.asarray(seconds, dtype=float) * 1e9).astype("timedelta64[ns]")
 
 
 def viewer_listening(url: str, timeout: float = 1.0) -> bool:

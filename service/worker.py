@@ -46,7 +46,7 @@ from estimator.parameters import ParameterSet
 from estimator.recursive import AHEAD, RecursiveWindows
 from estimator.results import FitResult, misfit
 from estimator.rigid_body import STATE_NAMES
-from estimator.start import initial_state, noise_floor
+from estimator.start import initial_state, noise_floor, spread
 from estimator.vehicle import FlightData, Vehicle
 from replay.frames import FlightFrame, ImuFrame
 
@@ -486,8 +486,7 @@ class WindowWorker:
     def _fit(self, model: Model, template: ParameterSet, keep, data: FlightData, prev, ahead=None):
         """A recursive update or a warm start from ``prev`` if it can, else a fresh fit;
         ``(fit, start, fallback, misfit)``.  ``ahead``: the samples that follow, for the recursion."""
-        scale = np.sqrt(np.mean((data.y - data.y.mean(axis=0)) ** 2, axis=0))
-        floor = np.maximum(noise_floor(data.y), 1e-9 * scale + 1e-15)
+        floor = np.maximum(noise_floor(data.y), 1e-9 * spread(data.y) + 1e-15)
         fallback = None
         recursion, self._recursion = self._recursion, None
         if recursion is not None and prev is not None and prev[0].fit.model.effects == model.effects:
@@ -595,6 +594,12 @@ class WindowWorker:
         """The newest results with their fit and data (for diagnosis), oldest first."""
         with self._cond:
             return list(self._recent)
+
+    @property
+    def skipped(self) -> int:
+        """Windows skipped so far (the count :meth:`stats` gives, without the rest)."""
+        with self._cond:
+            return self._counts["skipped"]
 
     def stats(self) -> dict:
         with self._cond:
