@@ -259,8 +259,7 @@ def recursive_breakdown(window: float, step: float):
              (recursive_module, "gram", "the channels' information (J_c^T J_c)"),
              (recursive_module, "information_inverse", "the step (normal equations)"),
              (worker_module, "noise_floor", "the worker's noise floor (misfit test)"),
-             (results_module.FitResult, "to_dict", "REST summary"),
-             (worker_module, "finite", "REST summary's NaN pass")]
+             (results_module.FitResult, "to_dict", "REST summary")]
     for owner, name, key in parts:
         timers.wrap(owner, name, key)
     timers.wrap(recursive_module.RecursiveWindows, "update", "update")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -201,30 +202,31 @@ class FitResult:
         return float(np.sqrt(max(self.covariance_coloured[i, i], 0.0)))
 
     def to_dict(self) -> dict:
-        """The ``spinfit fit --json`` object."""
+        """The ``spinfit fit --json`` object (a non-finite number as None: JSON has no NaN)."""
         params = {}
         free = self.free_names
         coloured = dict(zip(free, np.sqrt(np.maximum(np.diag(self.covariance_coloured), 0.0)).tolist()))
         for e in self.parameters.entries:
             params[e.name] = {
-                "value": e.value,
-                "sigma": e.sigma,
+                "value": e.value,                  # finite: the parameter set refuses others
+                "sigma": _number(e.sigma),
                 "free": e.name in coloured,
-                "sigma_coloured": coloured.get(e.name),
+                "sigma_coloured": _number(coloured.get(e.name)),
                 "unit": e.declaration.unit,
             }
             if e.tie is not None:
                 params[e.name]["tied"] = str(e.tie)
-        corr = self.correlation
+        corr = self.correlation                    # finite by construction
         return {
             "parameters": params,
-            "channels": {k: {"rms": v.rms, "fit_percent": v.fit_percent, "sigma": v.sigma,
-                             "unit": CHANNEL_UNITS[k]} for k, v in self.channels.items()},
+            "channels": {k: {"rms": _number(v.rms), "fit_percent": _number(v.fit_percent),
+                             "sigma": _number(v.sigma), "unit": CHANNEL_UNITS[k]}
+                         for k, v in self.channels.items()},
             "effects": list(self.model.effects),
             "converged": self.converged,
             "iterations": self.iterations,
             "evaluations": self.evaluations,
-            "cost": self.cost,
+            "cost": _number(self.cost),
             "message": self.message,
             "weighting": self.weighting,
             "passes": self.passes,
@@ -232,7 +234,7 @@ class FitResult:
             "span": [float(self.t[0]), float(self.t[-1])],
             "correlation": {"names": list(self.free_names),
                             "matrix": np.round(corr, 6).tolist()},
-            "fit_seconds": self.fit_seconds,
+            "fit_seconds": _number(self.fit_seconds),
             "warnings": list(self.warnings),
         }
 
@@ -267,3 +269,8 @@ class FitResult:
         for w in self.warnings:
             lines.append(f"warning: {w}")
         return "\n".join(lines)
+
+
+def _number(x: float | None) -> float | None:
+    """``x``, or None where it is None or not finite."""
+    return x if x is not None and math.isfinite(x) else None

@@ -5,7 +5,7 @@ the physics; telemetry time (s) is the ``telemetry_time`` timeline:
 
 - ``channels/<q|r|ay|az>/measured``, ``.../model``, ``.../residual``: per
   window, the samples not yet logged by the previous window, in one
-  ``send_columns`` batch each;
+  chunk each (all series of a send go out in one ``send_chunks`` call);
 - ``coefficients/<name>/value``, ``.../upper``, ``.../lower``: every free
   parameter (initial states aside) and its one-sigma band, at the window's
   middle;
@@ -296,7 +296,7 @@ class RerunSink:
         runs ahead of the sink the windows waiting are sent as columns.
         """
         rr = self._rr
-        rec = self.rec
+        chunks = []
         parts = []
         for result, _ in batch:
             fit = result.fit
@@ -309,20 +309,16 @@ class RerunSink:
             index = [rr.TimeColumn(TIMELINE, duration=_durations(t))]
             for c, name in enumerate(CHANNELS):
                 for kind, values in (("measured", y[:, c]), ("model", model[:, c]), ("residual", residual[:, c])):
-                    rec.send_columns(f"channels/{name}/{kind}", indexes=index,
-                                     columns=rr.Scalars.columns(scalars=values))
+                    chunks.append(rr.chunk.Chunk.from_columns(f"channels/{name}/{kind}", index,
+                                                     rr.Scalars.columns(scalars=values)))
         series: dict[str, tuple[list, list]] = {}
         for result, skipped in batch:
             for name in self._scalars(result, skipped, series):
                 self._style_coefficient(name)
-        if len(batch) == 1:
-            rec.set_time(TIMELINE, duration=0.5 * (batch[0][0].t_start + batch[0][0].t_end))
-            for path, (_, values) in series.items():
-                rec.log(path, rr.Scalars(values[0]))
-        else:
-            for path, (times, values) in series.items():
-                rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_durations(times))],
-                                 columns=rr.Scalars.columns(scalars=values))
+        for path, (times, values) in series.items():
+            chunks.append(rr.chunk.Chunk.from_columns(path, [rr.TimeColumn(TIMELINE, duration=_durations(times))],
+                                             rr.Scalars.columns(scalars=values)))
+        rr.send_chunks(chunks, recording=self.rec)      # one call: each call hands the interpreter over
         self.windows += len(batch)
 
     @staticmethod

@@ -458,7 +458,7 @@ class WindowWorker:
                 index=self._counts["fitted"], window=k, t_start=float(data.t[0]), t_end=float(data.t[-1]),
                 V=float(data.V.mean()), qbar=float(data.qbar.mean()), p=float(data.p.mean()),
                 start=start, fallback=fallback, model_version=version, completed_at=time.time(),
-                latency=max(0.0, now - ready_wall), summary=finite(fitted.to_dict()), fit=fitted, data=data)
+                latency=max(0.0, now - ready_wall), summary=fitted.to_dict(), fit=fitted, data=data)
             self._counts["fitted"] += 1
             self._counts[start] += 1
             self._counts["fallbacks"] += fallback is not None
