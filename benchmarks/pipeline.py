@@ -4,7 +4,8 @@ A 10 s, 1 kHz simulated recording goes through ingest (the recording source,
 as fast as it reads), the sliding-window worker (0.2 s windows every 20 ms,
 ``trim`` and ``gyro_dynamics`` free, every window fitted: nothing skipped),
 the REST state and a Rerun ``.rrd`` file.  Prints the seconds of flight
-processed per second of wall time, and the per-window fit time.
+processed per second of wall time (from opening the recording to the
+``.rrd`` file closed with every result in it), and the per-window fit time.
 
 ``--breakdown`` runs the worker alone on the same flight (its own thread, no
 ingest thread, REST or Rerun) and prints where its CPU time goes per window,
@@ -103,11 +104,11 @@ def main(window: float, step: float, estimator: str = "windows"):
         pipe.start()
         pipe.wait_input(timeout=3600)          # the whole recording read and handed over
         pipe.finish_input(timeout=3600)        # then every window fitted
+        pipe.stop()                            # and every result in the .rrd file, closed
         wall = time.perf_counter() - t0
         results = pipe.worker.results(since=None, limit=10 ** 6)
         stats = pipe.worker.stats()
         state = json.dumps([r.to_dict() for r in results])    # what GET /coefficients serves
-        pipe.stop()
         rrd = (Path(d) / "run.rrd").stat().st_size
     fit_s = np.array([r.summary["fit_seconds"] for r in results])
     flight = sc.duration_s

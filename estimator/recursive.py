@@ -250,7 +250,8 @@ class RecursiveWindows:
         e = data.y - y
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(e))):
             return self._decline("the step is not finite")
-        sig = np.maximum(np.sqrt(np.mean(e ** 2, axis=0)), residual_floor(data.y))
+        rms = np.sqrt(np.sum(e * e, axis=0) / n)
+        sig = np.maximum(rms, residual_floor(data.y, data.spread))
         warnings: list[str] = []
         cov, cov_coloured = covariances(Jw, e, sig, self.names, warnings, K)
         sigmas = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -268,7 +269,7 @@ class RecursiveWindows:
         # refit from this result must not slide them on as if they were (estimator.slide)
         return FitResult(
             model=self.model, parameters=fitted, covariance=cov, covariance_coloured=cov_coloured,
-            t=data.t, y=data.y, prediction=y, channels=channel_stats(data.y, e, sig),
+            t=data.t, y=data.y, prediction=y, channels=channel_stats(data.y, e, sig, data.spread, rms),
             converged=True, iterations=1, evaluations=1, cost=0.5 * float(np.sum((e / sig) ** 2)),
             message=message,
             passes=1, weighting=self.weighting, fit_seconds=time.perf_counter() - t0,

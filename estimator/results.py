@@ -9,7 +9,7 @@ import numpy as np
 
 from .model import Model
 from .parameters import ParameterSet
-from .vehicle import CHANNEL_UNITS, CHANNELS
+from .vehicle import CHANNEL_UNITS, CHANNELS, spread
 
 
 @dataclass(frozen=True)
@@ -31,13 +31,13 @@ class ChannelStats:
     sigma: float
 
 
-def channel_stats(y: np.ndarray, e: np.ndarray, sigma) -> dict[str, ChannelStats]:
-    d = y - y.mean(axis=0)
-    dev = np.sqrt(np.einsum("nc,nc->c", d, d))
-    err = np.sqrt(np.einsum("nc,nc->c", e, e))
+def channel_stats(y: np.ndarray, e: np.ndarray, sigma, scale=None, rms=None) -> dict[str, ChannelStats]:
+    """Each channel's residual rms, fit percent and weighting ``sigma``, from the measurements ``y``
+    and the residuals ``e`` (N, 4); ``scale`` (the spread of ``y``) and ``rms``, when the caller has them."""
+    scale = spread(y) if scale is None else scale
+    rms = np.sqrt(np.sum(e * e, axis=0) / e.shape[0]) if rms is None else rms
     with np.errstate(divide="ignore", invalid="ignore"):
-        fit = np.where(dev > 0, 100.0 * (1.0 - err / dev), np.nan)
-    rms = np.sqrt(np.mean(e ** 2, axis=0))
+        fit = np.where(scale > 0, 100.0 * (1.0 - rms / scale), np.nan)
     return {name: ChannelStats(float(rms[c]), float(fit[c]), float(sigma[c])) for c, name in enumerate(CHANNELS)}
 
 

@@ -24,7 +24,7 @@ from .model import Model
 from .parameters import ParameterSet
 from .predict import predict
 from .rigid_body import STATE_NAMES
-from .vehicle import CHANNELS, GROUPS, FlightData
+from .vehicle import CHANNELS, GROUPS, FlightData, spread
 
 
 def noise_floor(y: np.ndarray) -> np.ndarray:
@@ -59,16 +59,10 @@ def _median(a: np.ndarray) -> np.ndarray:
     return 0.5 * (part[h - 1] + part[h])
 
 
-def spread(y: np.ndarray) -> np.ndarray:
-    """Per-channel standard deviation of ``y`` (N, C) about its mean."""
-    d = y - np.sum(y, axis=0) / y.shape[0]
-    return np.sqrt(np.sum(d * d, axis=0) / y.shape[0])
-
-
-def residual_floor(y: np.ndarray) -> np.ndarray:
-    """The smallest residual scale per channel, 1e-8 of its spread: a noiseless
-    channel still counts."""
-    return 1e-8 * spread(y) + 1e-15
+def residual_floor(y: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:
+    """The smallest residual scale per channel, 1e-8 of its spread (``scale``, when the
+    caller has it: :attr:`FlightData.spread`): a noiseless channel still counts."""
+    return 1e-8 * (spread(y) if scale is None else scale) + 1e-15
 
 
 def channel_sigmas(y: np.ndarray, weights=None) -> np.ndarray:

@@ -162,6 +162,11 @@ class FlightData:
         return self.t.size
 
     @cached_property
+    def spread(self) -> np.ndarray:
+        """``(4,)``: each channel's standard deviation about its mean (:func:`spread`)."""
+        return spread(self.y)
+
+    @cached_property
     def constant_conditions(self) -> bool:
         """``V``, ``qbar`` and ``p`` the same at every sample."""
         return all(np.ptp(a) == 0 for a in (self.V, self.qbar, self.p))
@@ -197,3 +202,9 @@ class FlightData:
 
     def with_y(self, y: np.ndarray) -> "FlightData":
         return FlightData(self.t, y, self.V, self.qbar, self.p, self.vehicle)
+
+
+def spread(y: np.ndarray) -> np.ndarray:
+    """Per-channel standard deviation of ``y`` (N, C) about its mean."""
+    d = y - np.sum(y, axis=0) / y.shape[0]
+    return np.sqrt(np.sum(d * d, axis=0) / y.shape[0])

@@ -224,7 +224,8 @@ class RerunSink:
                 self._queue.popleft()
                 self.dropped += 1
             self._queue.append(what)
-            self._cond.notify()
+            if len(self._queue) == 1:    # the sink waits for a first item; then for FLUSH_SECONDS, timed
+                self._cond.notify()
 
     def _run(self) -> None:
         last = -np.inf

@@ -46,7 +46,7 @@ from estimator.parameters import ParameterSet
 from estimator.recursive import AHEAD, RecursiveWindows
 from estimator.results import FitResult, misfit
 from estimator.rigid_body import STATE_NAMES
-from estimator.start import initial_state, noise_floor, spread
+from estimator.start import initial_state, noise_floor
 from estimator.vehicle import FlightData, Vehicle
 from replay.frames import FlightFrame, ImuFrame
 
@@ -433,10 +433,9 @@ class WindowWorker:
                     prev = self._prev
                 try:
                     self._do(job, prev)
-                finally:
+                finally:                  # wait_idle() is woken above, when no window is left
                     with self._cond:
                         self._busy = False
-                        self._cond.notify_all()
         except BaseException as exc:                          # never die silently
             self.error = exc
             self.last_error = f"worker stopped: {type(exc).__name__}: {exc}"
@@ -486,7 +485,7 @@ class WindowWorker:
     def _fit(self, model: Model, template: ParameterSet, keep, data: FlightData, prev, ahead=None):
         """A recursive update or a warm start from ``prev`` if it can, else a fresh fit;
         ``(fit, start, fallback, misfit)``.  ``ahead``: the samples that follow, for the recursion."""
-        floor = np.maximum(noise_floor(data.y), 1e-9 * spread(data.y) + 1e-15)
+        floor = np.maximum(noise_floor(data.y), 1e-9 * data.spread + 1e-15)
         fallback = None
         recursion, self._recursion = self._recursion, None
         if recursion is not None and prev is not None and prev[0].fit.model.effects == model.effects:
