@@ -43,20 +43,21 @@ def noise_floor(y: np.ndarray) -> np.ndarray:
     y = np.asarray(y, dtype=float)
     if y.shape[0] < 8:
         return np.zeros(y.shape[1])
-    d4 = y[4:] - 4.0 * (y[3:-1] + y[1:-3]) + 6.0 * y[2:-2] + y[:-4]
-    mad = _median(np.abs(d4 - _median(d4))) * 1.4826
-    keep = (np.abs(d4) <= 5 * mad) | (mad <= 0)
-    return np.sqrt(np.sum(np.where(keep, d4 * d4, 0.0), axis=0) / keep.sum(axis=0) / 70.0)
+    yt = np.ascontiguousarray(y.T)              # (C, N): each channel's samples together
+    d4 = yt[:, 4:] - 4.0 * (yt[:, 3:-1] + yt[:, 1:-3]) + 6.0 * yt[:, 2:-2] + yt[:, :-4]
+    mad = _median(np.abs(d4 - _median(d4)[:, None])) * 1.4826
+    keep = (np.abs(d4) <= 5 * mad[:, None]) | (mad[:, None] <= 0)
+    return np.sqrt(np.sum(d4 * d4, axis=1, where=keep) / np.count_nonzero(keep, axis=1) / 70.0)
 
 
 def _median(a: np.ndarray) -> np.ndarray:
-    """``np.median(a, axis=0)`` for finite ``a``, without its cost per call."""
-    n = a.shape[0]
+    """``np.median(a, axis=1)`` for finite ``a``, without its cost per call."""
+    n = a.shape[1]
     h = n // 2
     if n % 2:
-        return np.partition(a, h, axis=0)[h]
-    part = np.partition(a, (h - 1, h), axis=0)
-    return 0.5 * (part[h - 1] + part[h])
+        return np.partition(a, h, axis=1)[:, h]
+    part = np.partition(a, (h - 1, h), axis=1)
+    return 0.5 * (part[:, h - 1] + part[:, h])
 
 
 def residual_floor(y: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:

@@ -154,8 +154,19 @@ class FlightData:
             if not np.all(np.isfinite(a)):
                 raise DataError(f"flight condition {k} contains non-finite values")
             object.__setattr__(self, k, a)
-        if np.any(self.V <= 0):
-            raise DataError("flight condition V must be positive")
+        _check_speed(self.V)
+
+    @classmethod
+    def from_checked(cls, t, y, V, qbar, p, vehicle: Vehicle) -> "FlightData":
+        """Float arrays the caller has checked already: at least 2 samples, times strictly
+        increasing, every value finite, ``y`` of shape (N, 4) (the worker's sample buffers
+        refuse the rest, :class:`service.window_buffer.Series`).  Only ``V > 0`` is checked."""
+        _check_speed(V)
+        out = object.__new__(cls)
+        for k, a in zip(("t", "y", "V", "qbar", "p"), (t, y, V, qbar, p)):
+            object.__setattr__(out, k, a)
+        object.__setattr__(out, "vehicle", vehicle)
+        return out
 
     @property
     def n(self) -> int:
@@ -208,3 +219,8 @@ def spread(y: np.ndarray) -> np.ndarray:
     """Per-channel standard deviation of ``y`` (N, C) about its mean."""
     d = y - np.sum(y, axis=0) / y.shape[0]
     return np.sqrt(np.sum(d * d, axis=0) / y.shape[0])
+
+
+def _check_speed(V: np.ndarray) -> None:
+    if np.any(V <= 0):
+        raise DataError("flight condition V must be positive")

@@ -381,9 +381,11 @@ class WindowWorker:
         return self._with_conditions(t, y)
 
     def _with_conditions(self, t: np.ndarray, y: np.ndarray) -> FlightData:
+        """Samples copied out of the buffer (finite, times increasing), the flight conditions
+        interpolated onto their times (from finite values)."""
         ft, fv = self._flight.t, self._flight.values
         cond = [np.interp(t, ft, fv[:, i]) for i in range(3)]
-        return FlightData(t, y, cond[0], cond[1], cond[2], self.vehicle)
+        return FlightData.from_checked(t, y, cond[0], cond[1], cond[2], self.vehicle)
 
     def _ahead(self, k: int, ready: int, data: FlightData) -> FlightData | None:
         """The samples after window ``k`` that the ready windows up to ``ready`` hold, up to

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.linalg import lstsq
 
 import estimator.recursive as recursive_module
 from estimator.errors import DataError
@@ -180,3 +181,16 @@ def test_samples_propagated_ahead_in_other_conditions_are_propagated_again(chain
     assert recursion.known_until == pytest.approx(w.t[-1])
     with pytest.raises(DataError, match="must follow the window"):
         RecursiveWindows(exact[10]).update(window(data, 12), window(data, 12))
+
+
+def test_the_step_is_the_least_squares_minimum_of_the_windows_linear_models(chains):
+    data, _, exact, _, _ = chains
+    recursion = RecursiveWindows(exact[30])
+    for k in range(32, 36):
+        w = window(data, k)
+        weights = 1.0 / recursion.sigma                  # the update weights with the last sigmas
+        assert recursion.update(w) is not None
+        J, y0 = recursion._J[:N], recursion._y0[:N]     # the window's linear models, where it ended
+        rows = (J * weights[None, :, None]).reshape(-1, J.shape[2])
+        x = lstsq(rows, ((w.y - y0) * weights).ravel(), lapack_driver="gelsy")[0]   # pivoted QR
+        assert np.max(np.abs(x - recursion.theta) / recursion._sigmas) < 1e-9
