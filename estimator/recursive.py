@@ -70,9 +70,11 @@ AHEAD = 1.0
 """Window lengths of later samples, when at hand, that an update propagates past its window
 (:meth:`RecursiveWindows.update`'s ``ahead``).  A propagation costs about 1.2 ms before it
 touches a sample and 8.5 us a sample (the pipeline benchmark's model), so 20 new samples
-a window cost about 1.4 ms alone and 0.3 ms as a tenth of 0.2 s propagated at once.  A later
-window's estimate moves from the one its samples were linearised at by a few of its sigmas at
-most over a window length, and the linear models bend by far less than their scatter there."""
+a window cost about 1.4 ms alone and 0.3 ms as a tenth of 0.2 s propagated at once (two window
+lengths gained nothing more).  On that benchmark's flight (``benchmarks/recursive.py``, seeds
+1-3) the windows' errors against the truth over their own sigmas then have an RMS of 0.89-1.13
+from 3 s on, against 0.91-1.14 with each window's samples propagated at its predecessor's
+estimate and 0.91-1.13 for the exact fits."""
 
 
 class RecursiveWindows:
@@ -222,7 +224,7 @@ class RecursiveWindows:
         n, earlier = data.n, min(known, data.n) - shared
         message = f"recursive update: {n - shared} new samples propagated"
         if earlier or beyond:
-            message += f" ({earlier} of them ahead, earlier; {beyond} ahead now)"
+            message += f" ({earlier} of them ahead by an earlier update; {beyond} more ahead now)"
         # the initial state at the new first sample: (theta, s) -> (theta, s')
         Dinv = state_change_inverse(S[0], self._states)
         if Dinv is None:
@@ -263,7 +265,7 @@ class RecursiveWindows:
             return self._decline(f"the sigma of {self.names[worst]} jumped from {self._sigmas[worst]:.3g} "
                                  f"to {sigmas[worst]:.3g}")
         fitted = with_estimates(self.params, x, cov, self._lo, self._hi, warnings)
-        states = z0[:n] + stack_times(S[:n], x)
+        states = z0[:n, :4] + stack_times(S[:n, :4], x)        # the vehicle's
         self._commit(x, sig, sigmas, fitted, J, S, y0, z0, grid, n)
         # no linearisation: its outputs are the linear models', not a propagation at x, so an exact
         # refit from this result must not slide them on as if they were (estimator.slide)
@@ -273,7 +275,7 @@ class RecursiveWindows:
             converged=True, iterations=1, evaluations=1, cost=0.5 * float(np.sum((e / sig) ** 2)),
             message=message,
             passes=1, weighting=self.weighting, fit_seconds=time.perf_counter() - t0,
-            warnings=tuple(warnings), states=states[:, :4].copy())
+            warnings=tuple(warnings), states=states)
 
 
 def _followed(data: FlightData, ahead: FlightData | None, span: float) -> FlightData:
@@ -285,5 +287,5 @@ def _followed(data: FlightData, ahead: FlightData | None, span: float) -> Flight
     k = int(np.searchsorted(ahead.t, data.t[-1] + span + SAME_TIME, side="right"))
     if k == 0:
         return data
-    return FlightData(*(np.concatenate((getattr(data, f), getattr(ahead, f)[:k])) for f in ("t", "y", "V", "qbar", "p")),
-                      data.vehicle)
+    joined = (np.concatenate((getattr(data, f), getattr(ahead, f)[:k])) for f in ("t", "y", "V", "qbar", "p"))
+    return FlightData(*joined, data.vehicle)

@@ -311,14 +311,14 @@ class RerunSink:
             for c, name in enumerate(CHANNELS):
                 for kind, values in (("measured", y[:, c]), ("model", model[:, c]), ("residual", residual[:, c])):
                     chunks.append(rr.chunk.Chunk.from_columns(f"channels/{name}/{kind}", index,
-                                                     rr.Scalars.columns(scalars=values)))
+                                                              rr.Scalars.columns(scalars=values)))
         series: dict[str, tuple[list, list]] = {}
         for result, skipped in batch:
             for name in self._scalars(result, skipped, series):
                 self._style_coefficient(name)
         for path, (times, values) in series.items():
-            chunks.append(rr.chunk.Chunk.from_columns(path, [rr.TimeColumn(TIMELINE, duration=_durations(times))],
-                                             rr.Scalars.columns(scalars=values)))
+            index = [rr.TimeColumn(TIMELINE, duration=_durations(times))]
+            chunks.append(rr.chunk.Chunk.from_columns(path, index, rr.Scalars.columns(scalars=values)))
         rr.send_chunks(chunks, recording=self.rec)      # one call: each call hands the interpreter over
         self.windows += len(batch)
 

@@ -151,8 +151,10 @@ def test_samples_propagated_ahead_serve_the_next_windows_to_the_same_estimates(c
     reached = 12 * STEP + N - 1 + N - 1
     assert [n for n, _ in spans] == [1 + STEP + N - 1, 1 + 1 + N - 1, 1 + 1 + N - 1]
     assert [t for _, t in spans] == [data.t[11 * STEP + N - 1], data.t[reached], data.t[reached + N]]
-    assert out[0].message == "recursive update: 20 new samples propagated (0 of them ahead, earlier; 199 ahead now)"
-    assert out[1].message == "recursive update: 20 new samples propagated (20 of them ahead, earlier; 0 ahead now)"
+    assert out[0].message == ("recursive update: 20 new samples propagated "
+                              "(0 of them ahead by an earlier update; 199 more ahead now)")
+    assert out[1].message == ("recursive update: 20 new samples propagated "
+                              "(20 of them ahead by an earlier update; 0 more ahead now)")
     # against the chain that propagates every window's new samples at its predecessor's estimate
     same = rec[11:41]
     d = (_table(out, "value") - _table(same, "value")) / _table(same, "sigma")
