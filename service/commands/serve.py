@@ -51,7 +51,7 @@ def add_model_arguments(p: argparse.ArgumentParser, effects: str = "") -> None:
     p.add_argument("--step", type=positive_seconds, default=0.25, metavar="S", help="window spacing (s, default 0.25)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="windows",
                    help="windows: fit every window exactly (default); recursive: update each window from the "
-                        "previous one, propagating only its new samples (windows must overlap; 2.2-2.5 times the "
+                        "previous one, propagating each sample once (windows must overlap; about 5 times the "
                         "throughput on 0.2 s windows every 20 ms, estimates within a fraction of a sigma of the "
                         "exact fits: docs/model.md)")
     p.add_argument("--max-backlog", type=positive_int, default=1, metavar="N",
