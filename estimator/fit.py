@@ -28,8 +28,7 @@ from .reuse import Reuse
 from .residuals import modes
 from .results import FitResult, Linearisation, channel_stats, misfit
 from .slide import slid
-from .start import (channel_sigmas, dominant_frequency, frequency_guess, noise_floor, residual_floor,
-                    starting_values)
+from .start import channel_sigmas, dominant_frequency, frequency_guess, residual_floor, starting_values
 from .vehicle import GROUPS, FlightData
 
 _SETTLED = 0.01   # relative change of the noise sigmas that ends the ML passes (at least)
@@ -175,7 +174,7 @@ def _unlagged_first(model, data, params, weights, keep, max_passes, max_evaluati
         return None
     if not result.converged or degenerate(result, data) or missed_oscillation(result, data):
         return None
-    if not misfit(result, np.maximum(noise_floor(data.y), residual_floor(data.y))) <= DIRECT_MISFIT:
+    if not misfit(result, channel_sigmas(data.y)) <= DIRECT_MISFIT:      # the noise floor, kept above zero
         return None
     warnings.extend(own)
     return result

@@ -288,4 +288,4 @@ def _followed(data: FlightData, ahead: FlightData | None, span: float) -> Flight
     if k == 0:
         return data
     joined = (np.concatenate((getattr(data, f), getattr(ahead, f)[:k])) for f in ("t", "y", "V", "qbar", "p"))
-    return FlightData(*joined, data.vehicle)
+    return FlightData.from_checked(*joined, data.vehicle)      # both checked, and in order (above)
