@@ -19,7 +19,7 @@ from estimator.errors import SpinfitError
 
 from .console import say_line
 
-COMMANDS = ("simulate", "import_csv", "fit", "history", "table1", "diagnose", "record", "repair", "replay", "serve", "demo")
+COMMANDS = ("simulate", "import_csv", "fit", "history", "table1", "diagnose", "record", "repair", "replay", "serve", "demo", "batch")
 
 
 class _Parser(argparse.ArgumentParser):

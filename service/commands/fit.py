@@ -21,8 +21,14 @@ HELP = "fit the model to a recorded flight and print the coefficients with their
 
 
 def add_model_arguments(p):
-    """Options shared by ``fit`` and ``diagnose``."""
+    """Options shared by ``fit``, ``diagnose`` and ``history``."""
     p.add_argument("recording", help="flight recording (.mcap)")
+    add_model_options(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def add_model_options(p):
+    """The model and span options (shared with ``batch``)."""
     p.add_argument("--effects", default="", help="comma-separated effects to add to the base model "
                    "(e.g. trim,gyro_dynamics)")
     p.add_argument("--fix", action="append", metavar="NAME[=VALUE]",
@@ -33,7 +39,6 @@ def add_model_arguments(p):
     p.add_argument("--start", type=float, help="start of the fitted span (s)")
     p.add_argument("--end", type=float, help="end of the fitted span (s)")
     p.add_argument("--vehicle", help="vehicle file (JSON) when the recording has no vehicle record")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def add_method_argument(p):
