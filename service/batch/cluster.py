@@ -2,7 +2,7 @@
 
 The local cluster has one single-threaded worker process per core this process may use
 (``--workers`` to choose): the estimator is numpy on small matrices, one task at a time
-per process.  Before any task is sent, every worker is asked which spinfit it runs; a
+per process.  Its workers ignore Ctrl-C (:func:`deaf_to_ctrl_c`): this process handles it.  Before any task is sent, every worker is asked which spinfit it runs; a
 worker that cannot import spinfit, or runs another version, stops the batch with one line.
 """
 
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 import warnings
 from contextlib import contextmanager
 
@@ -41,7 +43,7 @@ def connect(scheduler: str | None = None, workers: int | None = None):
             raise BatchError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     else:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")       # the workers inherit it
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), deaf_to_ctrl_c():
             warnings.filterwarnings("ignore", message="Port .* is already in use")    # another port is taken
             local = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
                                  silence_logs=logging.ERROR, dashboard_address=":8787")
@@ -53,6 +55,22 @@ def connect(scheduler: str | None = None, workers: int | None = None):
         client.close()
         if local is not None:
             local.close()
+
+
+@contextmanager
+def deaf_to_ctrl_c():
+    """SIGINT ignored while the local cluster's worker processes start, so that they inherit it
+    ignored: Ctrl-C on a terminal goes to every process of the foreground group, and the workers
+    must leave the interruption to this process, which stops them in order (a worker restarted
+    later by its nanny does not inherit it)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def check_workers(client, scheduler: str | None) -> None:

@@ -28,7 +28,7 @@ FIRST = ("Cma", "Cza", "Cmq", "Cm0", "Cn0")
 
 
 def coefficient_names(columns, wanted, need=("_sigma",)) -> list[str]:
-    """The coefficients to show: ``wanted``, or every fitted aerodynamic parameter (:data:`FIRST` first)."""
+    """The coefficients to show: ``wanted``, or those of :data:`FIRST` fitted (else the first four fitted)."""
     fitted = aerodynamic(parameter_names(columns))
     fitted = [n for n in fitted if all(f"{n}{s}" in columns for s in need)]
     if wanted:
@@ -38,7 +38,8 @@ def coefficient_names(columns, wanted, need=("_sigma",)) -> list[str]:
             raise BatchError(f"--coefficients: {', '.join(missing)} not among the fitted "
                              f"({', '.join(fitted) or 'none'})")
         return list(wanted)
-    return [n for n in FIRST if n in fitted] + [n for n in fitted if n not in FIRST]
+    first = [n for n in FIRST if n in fitted]
+    return first or fitted[:4]
 
 
 def _values(rows, name):

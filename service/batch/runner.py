@@ -4,8 +4,9 @@ A bounded number of tasks is in flight at a time (:data:`IN_FLIGHT` per worker t
 enough to keep every worker busy, few enough that the bytes of recordings sent with
 ``--send`` and the tasks cancelled on Ctrl-C stay few.  Each finished task's rows go to
 the :class:`~service.batch.store.ResultStore` at once; a task whose worker died becomes
-its error row.  On Ctrl-C the tasks in flight are cancelled, the rows that came back are
-merged into the results file, and the interruption goes on up (the command exits 130).
+its error row.  On Ctrl-C the tasks that came back are kept, those still computing are
+cancelled (a rerun computes them), the rows are merged into the results file, and the
+interruption goes on up (the command exits 130).
 """
 
 from __future__ import annotations
@@ -83,21 +84,28 @@ def run_tasks(client, tasks: list, store: ResultStore, outcome: Outcome, what: s
             flying[future] = task
             done.add(future)
 
+    def record(future) -> None:
+        task = flying.pop(future)
+        try:
+            rows = future.result()
+        except Exception as exc:               # the worker died, or the task could not travel
+            rows = failed(task, f"{type(exc).__name__}: {exc}")
+        store.add(rows)
+        outcome.computed += 1
+        outcome.failed += any(r.get("error") for r in rows)
+        bar.done(outcome.failed)
+
     bar = Bar(len(tasks), what)
     try:
         for _ in range(limit):
             submit()
         for future in done:
-            task = flying.pop(future)
-            try:
-                rows = future.result()
-            except Exception as exc:           # the worker died, or the task could not travel
-                rows = failed(task, f"{type(exc).__name__}: {exc}")
-            store.add(rows)
-            outcome.computed += 1
-            outcome.failed += any(r.get("error") for r in rows)
-            bar.done(outcome.failed)
+            record(future)
             submit()
+    except KeyboardInterrupt:
+        for future in [f for f in flying if f.status == "finished"]:    # back already: kept
+            record(future)
+        raise
     finally:
         bar.close()
         if flying:

@@ -72,7 +72,7 @@ class ResultStore:
                              "write to another file")
         theirs = json.loads(meta)
         if theirs != self.identity:
-            diff = sorted(k for k in set(theirs) | set(self.identity) if theirs.get(k) != self.identity.get(k))
+            diff = differences(theirs, self.identity)
             raise BatchError(f"{self.path} holds results of `spinfit batch {theirs.get('command')}` with other "
                              f"options ({', '.join(diff)} differ): write to another file, or delete it to start over")
         return table
@@ -110,7 +110,9 @@ class ResultStore:
         self.buffer = []
 
     def _table(self, rows: list[dict]) -> pa.Table:
-        table = pa.Table.from_pylist(rows)
+        # every row's columns (Table.from_pylist would take the first row's alone)
+        names = list(dict.fromkeys(k for r in rows for k in r))
+        table = pa.table({k: [r.get(k) for r in rows] for k in names})
         return table.replace_schema_metadata({META_KEY: json.dumps(self.identity).encode()})
 
     def merge(self) -> pa.Table:
@@ -121,6 +123,8 @@ class ResultStore:
             table = self._table([])
         else:
             table = latest(pa.concat_tables(tables, promote_options="default"))
+            if table.num_rows and "task" in table.column_names:
+                table = table.sort_by([("task", "ascending"), ("row", "ascending")])
             table = table.replace_schema_metadata({META_KEY: json.dumps(self.identity).encode()})
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         pq.write_table(table, tmp)
@@ -133,6 +137,18 @@ class ResultStore:
             except OSError:
                 pass                           # something else is in there: leave it
         return table
+
+
+def differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """The keys (dotted into nested objects) whose values differ."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += differences(x, y, f"{prefix}{k}.")
+        elif x != y:
+            out.append(f"{prefix}{k}")
+    return out
 
 
 def latest(table: pa.Table) -> pa.Table:

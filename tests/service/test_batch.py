@@ -1,0 +1,245 @@
+"""``spinfit batch`` on a real dask.distributed LocalCluster (two worker processes, shared by the
+module's tests through ``--scheduler``), and once on the local cluster it starts itself (the
+interrupted run)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from estimator import Model, diagnose, fit, history
+from recordings import bundled
+from replay import load_scenario, read_recording, write_simulation
+from service.cli import main
+from service.options import setup
+
+pytestmark = pytest.mark.xdist_group("dask")     # one xdist worker runs them all: one cluster
+
+ROOT = Path(__file__).resolve().parents[2]
+TABLE1 = str(bundled("scenarios/table1.json"))
+MODEL = ["--effects", "trim,gyro_dynamics,accel_dynamics", "--fix", "gyro_wn,gyro_zeta,accel_wn,accel_zeta",
+         "--fix", "Cmq=-20,Cy0=0,Cz0=0"]
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.ERROR) as cluster:
+        yield cluster.scheduler_address
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    """Four Table 1 recordings, noise seeds 0 to 3."""
+    folder = tmp_path_factory.mktemp("fleet")
+    sc = load_scenario(TABLE1)
+    paths = []
+    for seed in range(4):
+        path = folder / f"t1_seed{seed}.mcap"
+        write_simulation(path, sc, sc.run(seed=seed, noisy=True), noisy=True)
+        paths.append(str(path))
+    return paths
+
+
+def rows_of(path) -> list[dict]:
+    return pq.read_table(path).to_pylist()
+
+
+def test_a_batch_fit_gives_the_numbers_of_the_single_fits(fleet, scheduler, tmp_path, capsys):
+    out = tmp_path / "fleet.parquet"
+    assert main(["batch", "fit", *fleet, *MODEL, "-o", str(out), "--scheduler", scheduler]) == 0
+    assert "4 computed now" in capsys.readouterr().out
+    rows = {r["recording"]: r for r in rows_of(out)}
+    assert set(rows) == set(fleet)
+    workers = set()
+    for path in fleet:
+        rec = read_recording(path)
+        s = setup("trim,gyro_dynamics,accel_dynamics", MODEL[3:4] + MODEL[5:6], None, None, rec.instruments())
+        single = fit(s.model, rec.flight_data(), s.params)
+        row = rows[path]
+        assert row["error"] is None and row["converged"] == single.converged
+        for name in single.free_names:
+            assert row[name] == pytest.approx(single.value(name), rel=1e-12, abs=1e-15), name
+            assert row[f"{name}_sigma"] == pytest.approx(single.sigma(name), rel=1e-9), name
+        for c, stats in single.channels.items():
+            assert row[f"rms_{c}"] == pytest.approx(stats.rms, rel=1e-12)
+        assert "gyro_wn" not in row                  # fixed at the recording's own value
+        assert abs(row["Cma"] / -1.1032 - 1) < 5 * row["Cma_sigma"] / 1.1032      # and it is right
+        workers.add(row["worker"])
+    assert len(workers) == 2                       # both worker processes took tasks
+    # the bytes sent instead of the paths: the same numbers
+    sent = tmp_path / "sent.parquet"
+    assert main(["batch", "fit", *fleet[:2], *MODEL, "--send", "-o", str(sent), "--scheduler", scheduler]) == 0
+    for row in rows_of(sent):
+        assert row["Cma"] == rows[row["recording"]]["Cma"] and row["Cza"] == rows[row["recording"]]["Cza"]
+
+
+def test_a_sweep_over_the_gyro_frequency_shows_the_standard_schemes_error_growing(scheduler, tmp_path, capsys):
+    # Table 1: the fast body mode near 75 rad/s; the gyros swept from 1000 rad/s down to 100
+    out = tmp_path / "sweep.parquet"
+    wn = [100.0, 150.0, 200.0, 300.0, 1000.0]
+    assert main(["batch", "simulate", TABLE1, "--noisy", "--seeds", "3", "--vary", "gyro_wn=" + ",".join(map(str, wn)),
+                 "-o", str(out), "--scheduler", scheduler]) == 0
+    rows = rows_of(out)
+    assert len(rows) == 3 * len(wn) * 2 and all(r["error"] is None and r["converged"] for r in rows)
+
+    def at(scheme, w, column):
+        return np.array([r[column] for r in rows if r["scheme"] == scheme and r["swept_gyro_wn"] == w])
+
+    bound = {w: at("instrument", w, "Cma_crb").mean() for w in wn}
+    # the instrument scheme: at the noise level everywhere (rms error within twice the Cramer-Rao bound)
+    for w in wn:
+        rms = np.sqrt(np.mean(at("instrument", w, "Cma_error") ** 2))
+        assert rms < 2 * bound[w], (w, rms, bound[w])
+    # the standard scheme: its bias grows as the gyros slow towards the motion, far above the bound
+    bias = [abs(at("standard", w, "Cma_error").mean()) / bound[w] for w in wn]
+    assert bias[0] > 4 and bias[-1] < 1, bias
+    assert bias[0] > bias[1] > bias[2] > bias[3], bias
+    # the report: the same figures, and the plot
+    capsys.readouterr()
+    assert main(["batch", "report", str(out), "--plot", str(tmp_path / "sweep.png"), "--coefficients", "Cma"]) == 0
+    table = capsys.readouterr().out
+    line = next(l for l in table.splitlines() if l.split()[:2] == ["100", "standard"])
+    assert float(line.split()[4]) == pytest.approx(100 * at("standard", 100.0, "Cma_error").mean() / 1.1032, abs=1e-3)
+    assert (tmp_path / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_recording_that_fails_to_load_becomes_an_error_row(fleet, scheduler, tmp_path, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not a recording at all")
+    gone = str(tmp_path / "gone.mcap")
+    out = tmp_path / "errors.parquet"
+    args = ["batch", "fit", fleet[0], str(bad), gone, *MODEL, "-o", str(out), "--scheduler", scheduler]
+    assert main(args) == 3
+    assert "2 tasks with an error row" in capsys.readouterr().out
+    rows = {r["recording"]: r for r in rows_of(out)}
+    assert rows[str(bad)]["error"] == "RecordingError: not an MCAP file (bad magic bytes)"
+    assert "No such file" in rows[gone]["error"] and rows[gone]["Cma"] is None
+    assert rows[fleet[0]]["error"] is None and rows[fleet[0]]["converged"]
+    first = {k: r["run"] for k, r in rows.items()}
+    # the bad file mended: --retry-errors computes the two error rows again, and only them
+    shutil.copy(fleet[1], bad)
+    assert main([*args, "--retry-errors"]) == 3                   # gone.mcap is still gone
+    rows = {r["recording"]: r for r in rows_of(out)}
+    assert len(rows) == 3 and rows[fleet[0]]["run"] == first[fleet[0]]
+    assert rows[str(bad)]["error"] is None and rows[str(bad)]["run"] != first[str(bad)]
+    assert rows[str(bad)]["Cma"] == pytest.approx(-1.1032, rel=1e-3)
+    assert main(["batch", "report", str(out)]) == 3
+    report = capsys.readouterr().out
+    assert f"failed: {gone}: RecordingError" in report and "t1_seed0.mcap" in report
+
+
+def test_an_interrupted_run_resumes_without_computing_anything_twice(scheduler, tmp_path):
+    out = tmp_path / "resume.parquet"
+    argv = ["batch", "simulate", TABLE1, "--noisy", "--seeds", "20", "--vary", "gyro_wn=150,300", "-o", str(out)]
+    # Ctrl-C on a terminal: SIGINT to the whole process group (the command and its local cluster)
+    p = subprocess.Popen([sys.executable, "-m", "service.cli", *argv], cwd=ROOT, start_new_session=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    parts = Path(f"{out}.parts")
+    deadline = time.monotonic() + 120
+    while not (parts.is_dir() and any(parts.glob("part-*.parquet"))):
+        assert p.poll() is None and time.monotonic() < deadline, p.communicate()
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "run the same command again" in err
+    assert not parts.exists()                           # merged into the table
+    before = rows_of(out)
+    done = {r["task"] for r in before}
+    assert 0 < len(done) < 40 and len(before) == 2 * len(done)
+    # the rerun (on the shared cluster) computes the rest and only the rest
+    assert main([*argv, "--scheduler", scheduler]) == 0
+    after = rows_of(out)
+    assert len(after) == 80 and len({(r["task"], r["scheme"]) for r in after}) == 80
+    runs = {r["run"] for r in before}
+    assert len(runs) == 1
+    again = [r for r in after if r["run"] not in runs]
+    assert len({r["task"] for r in again}) == 40 - len(done)
+    kept = {(r["task"], r["scheme"]): r["Cma"] for r in after if r["run"] in runs}
+    assert kept == {(r["task"], r["scheme"]): r["Cma"] for r in before}
+
+
+def test_a_batch_history_is_the_history_of_each_recording(scheduler, tmp_path):
+    rec = str(bundled("long_flight.mcap"))
+    out = tmp_path / "history.parquet"
+    opts = ["--effects", "trim,gyro_dynamics,accel_dynamics", "--fix", "accel_wn=400,accel_zeta=0.7", "--end", "1.5"]
+    assert main(["batch", "history", rec, *opts, "--window", "0.5", "--step", "0.5", "-o", str(out),
+                 "--scheduler", scheduler]) == 0
+    rows = sorted(rows_of(out), key=lambda r: r["start"])
+    model = Model(["trim", "gyro_dynamics", "accel_dynamics"])
+    s = setup("trim,gyro_dynamics,accel_dynamics", ["accel_wn=400,accel_zeta=0.7"], None, None,
+              read_recording(rec).instruments())
+    windows = history(model, s.params, read_recording(rec).flight_data(end=1.5), 0.5, 0.5)
+    assert [r["start"] for r in rows] == [w.start for w in windows]
+    for r, w in zip(rows, windows):
+        assert r["start_kind"] == w.start_kind and r["warnings"] == "; ".join(w.warnings)
+        for name, (value, sigma, _) in w.parameters.items():
+            assert r[name] == pytest.approx(value, rel=1e-9) and r[f"{name}_sigma"] == pytest.approx(sigma, rel=1e-6)
+        assert r["f_alpha_hz"] == pytest.approx(w.f_alpha_hz) and r["mach"] == pytest.approx(w.mach)
+        assert r["rms_q"] < 1.1 * 0.01                   # the window's residuals at the gyros' noise
+
+
+def test_a_batch_diagnosis_gives_the_verdict_of_the_single_one(scheduler, tmp_path):
+    rec = str(bundled("table1_noisy.mcap"))
+    out = tmp_path / "diagnose.parquet"
+    assert main(["batch", "diagnose", rec, "--effects", "trim", "--fix", "Cmq=-20,Cy0=0,Cz0=0", "-o", str(out),
+                 "--scheduler", scheduler]) == 0
+    (row,) = rows_of(out)
+    s = setup("trim", ["Cmq=-20,Cy0=0,Cz0=0"], None, None, read_recording(rec).instruments())
+    d = diagnose(s.model, read_recording(rec).flight_data(), s.params)
+    assert row["best_effect"] == d.best.effect == "gyro_dynamics" and row["adequate"] is False
+    assert row["verdict"] == d.summary and row["best_delta_bic"] == pytest.approx(d.best.delta_bic, rel=1e-9)
+
+
+def test_bad_options_fail_in_one_line_before_any_cluster(tmp_path, capsys):
+    out = str(tmp_path / "x.parquet")
+    cases = [
+        (["batch", "simulate", TABLE1, "--vary", "gyro_wm=1:2:3", "-o", out], "--vary gyro_wm: no such number"),
+        (["batch", "simulate", TABLE1, "--vary", "q=1,2", "-o", out], "write one of noise_sigma.q, noisy_variant_sigma.q"),
+        (["batch", "simulate", TABLE1, "--vary", "gyro_wn=1:2:1", "-o", out], "STEPS must be at least 2"),
+        (["batch", "simulate", TABLE1, "--method", "least-squares", "-o", out], "--method 'least-squares'"),
+        (["batch", "fit", TABLE1, "--fix", "Cmx", "-o", out], "--fix Cmx: no such parameter"),
+        (["batch", "fit", TABLE1, "-o", TABLE1], "is one of the inputs"),
+        (["batch", "fit", TABLE1, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1", "-o", out], "--workers sizes"),
+    ]
+    for argv, message in cases:
+        assert main(argv) != 0, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (argv, err)
+
+
+def test_a_results_file_of_other_options_is_refused(fleet, scheduler, tmp_path, capsys):
+    out = str(tmp_path / "one.parquet")
+    assert main(["batch", "fit", fleet[0], *MODEL, "-o", out, "--scheduler", scheduler]) == 0
+    capsys.readouterr()
+    assert main(["batch", "fit", fleet[0], "--effects", "trim", "-o", out, "--scheduler", scheduler]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "other options (options.effects, options.fix differ)" in err and "\n" not in err
+    assert main(["batch", "report", str(tmp_path / "none.parquet")]) == 1
+    assert "no such results file" in capsys.readouterr().err
+
+
+def test_the_store_keeps_every_rows_columns_and_the_last_run_of_each_task(tmp_path):
+    from service.batch import ResultStore
+    store = ResultStore(tmp_path / "r.parquet", {"command": "fit"})
+    store.add([{"task": "a", "row": 0, "run": "1", "error": "RecordingError: bad"}])
+    store.add([{"task": "b", "row": 0, "run": "1", "error": None, "Cma": -1.1, "Cma_sigma": 0.01}])
+    store.flush()
+    store.add([{"task": "a", "row": 0, "run": "2", "error": None, "Cma": -1.2, "Cma_sigma": 0.02}])
+    table = store.merge()
+    rows = {r["task"]: r for r in table.to_pylist()}
+    assert table.num_rows == 2 and rows["b"]["Cma"] == -1.1
+    assert rows["a"] == {"task": "a", "row": 0, "run": "2", "error": None, "Cma": -1.2, "Cma_sigma": 0.02}
+    assert ResultStore(tmp_path / "r.parquet", {"command": "fit"}).done() == {"a", "b"}
