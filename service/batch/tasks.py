@@ -122,15 +122,17 @@ class RecordingTask:
                 "effects_added": ",".join(added), "stopped": stopped}
 
     def _windows(self, s, data) -> list[dict]:
-        """Every window, each from the one before, as :func:`estimator.history` fits them."""
-        fitter = WindowFitter()
+        """Every window, each from the one before, as :func:`estimator.history` fits them (its loop,
+        here with each window's fit at hand for the channels' RMS, which a ``HistoryWindow`` lacks)."""
+        method = self.options.method
+        fitter = WindowFitter(method=method)
         out = []
         for w in sliding_windows(data, self.window, self.step):
             t0 = time.perf_counter()
             try:
                 fitted = fitter.fit(s.model, s.params, w)
             except (SpinfitError, ValueError, ArithmeticError) as exc:
-                fitter = WindowFitter()            # the next window starts afresh
+                fitter = WindowFitter(method=method)      # the next window starts afresh
                 out.append({"start": float(w.t[0]), "end": float(w.t[-1]), "converged": False,
                             "warnings": f"not fitted: {type(exc).__name__}: {exc}", "start_kind": "cold"})
                 continue

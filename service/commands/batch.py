@@ -68,6 +68,7 @@ def add_arguments(p):
     add_recordings(h)
     h.add_argument("--window", type=float, required=True, metavar="S", help="window length (s)")
     h.add_argument("--step", type=float, required=True, metavar="S", help="spacing of the windows (s)")
+    add_method_argument(h)
 
     s = sub.add_parser("simulate", help="a sweep of simulated flights, each fitted and compared with its truth",
                        description="simulate a scenario at every point of a sweep with every seed, fit each flight "

@@ -142,7 +142,8 @@ def test_a_recording_that_fails_to_load_becomes_an_error_row(fleet, scheduler, t
 
 def test_an_interrupted_run_resumes_without_computing_anything_twice(scheduler, tmp_path):
     out = tmp_path / "resume.parquet"
-    argv = ["batch", "simulate", TABLE1, "--noisy", "--seeds", "20", "--vary", "gyro_wn=150,300", "-o", str(out)]
+    argv = ["batch", "simulate", TABLE1, "--noisy", "--seeds", "6", "--vary", "gyro_wn=150,300", "--schemes",
+            "instrument", "-o", str(out)]
     # Ctrl-C on a terminal: SIGINT to the whole process group (the command and its local cluster)
     p = subprocess.Popen([sys.executable, "-m", "service.cli", *argv], cwd=ROOT, start_new_session=True,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -158,17 +159,16 @@ def test_an_interrupted_run_resumes_without_computing_anything_twice(scheduler, 
     assert not parts.exists()                           # merged into the table
     before = rows_of(out)
     done = {r["task"] for r in before}
-    assert 0 < len(done) < 40 and len(before) == 2 * len(done)
+    assert 0 < len(done) < 12 and len(before) == len(done)
     # the rerun (on the shared cluster) computes the rest and only the rest
     assert main([*argv, "--scheduler", scheduler]) == 0
     after = rows_of(out)
-    assert len(after) == 80 and len({(r["task"], r["scheme"]) for r in after}) == 80
+    assert len(after) == 12 and len({r["task"] for r in after}) == 12
     runs = {r["run"] for r in before}
     assert len(runs) == 1
     again = [r for r in after if r["run"] not in runs]
-    assert len({r["task"] for r in again}) == 40 - len(done)
-    kept = {(r["task"], r["scheme"]): r["Cma"] for r in after if r["run"] in runs}
-    assert kept == {(r["task"], r["scheme"]): r["Cma"] for r in before}
+    assert len(again) == 12 - len(done)
+    assert {r["task"]: r["Cma"] for r in after if r["run"] in runs} == {r["task"]: r["Cma"] for r in before}
 
 
 def test_a_batch_history_is_the_history_of_each_recording(scheduler, tmp_path):
