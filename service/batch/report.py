@@ -84,6 +84,17 @@ def sweep_groups(rows: list[dict], swept: list[str], names: list[str]) -> list[d
     return out
 
 
+def finite(obj):
+    """``obj`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def _cell(v, fmt=".3g") -> str:
     return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
@@ -208,8 +219,8 @@ def report(path, *, plot=None, coefficients=(), as_json: bool = False) -> int:
         names = coefficient_names(columns, coefficients, need=("_sigma", "_error"))
         groups = sweep_groups(rows, swept, names)
         if as_json:
-            print(json.dumps({"command": "simulate", "swept": swept, "groups": groups, "failed": failures(rows)},
-                             default=lambda v: None))
+            print(json.dumps(finite({"command": "simulate", "swept": swept, "groups": groups,
+                                     "failed": failures(rows)})))
         else:
             print(sweep_table(groups, swept, names, identity))
         if plot and groups and swept:
@@ -218,9 +229,9 @@ def report(path, *, plot=None, coefficients=(), as_json: bool = False) -> int:
         names = coefficient_names(columns, coefficients)
         if as_json:
             keep = ["recording", "start", "end", "mach", "converged", "warnings", "verdict"]
-            print(json.dumps({"command": identity["command"],
-                              "rows": [{k: r.get(k) for k in keep + [x for n in names for x in (n, f"{n}_sigma")]}
-                                       for r in rows if r.get("error") is None], "failed": failures(rows)}))
+            print(json.dumps(finite({"command": identity["command"],
+                                     "rows": [{k: r.get(k) for k in keep + [x for n in names for x in (n, f"{n}_sigma")]}
+                                              for r in rows if r.get("error") is None], "failed": failures(rows)})))
         else:
             print(fleet_table(rows, names, identity))
         if plot:

@@ -4,6 +4,7 @@ interrupted run)."""
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -123,6 +124,9 @@ def test_a_recording_that_fails_to_load_becomes_an_error_row(fleet, scheduler, t
     args = ["batch", "fit", fleet[0], str(bad), gone, *MODEL, "-o", str(out), "--scheduler", scheduler]
     assert main(args) == 3
     assert "2 tasks with an error row" in capsys.readouterr().out
+    assert main(["batch", "report", str(out), "--json"]) == 3
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["rows"]) == 1 and len(doc["failed"]) == 2
     rows = {r["recording"]: r for r in rows_of(out)}
     assert rows[str(bad)]["error"] == "RecordingError: not an MCAP file (bad magic bytes)"
     assert "No such file" in rows[gone]["error"] and rows[gone]["Cma"] is None
