@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 
 from estimator import FlightData, Scenario, Vehicle, WindowFitter, auto, diagnose, fit, sliding_windows
-from estimator.errors import SpinfitError
+from estimator.errors import DataError, SpinfitError
 from estimator.windows.along import summarise
 from replay import read_recording
 
@@ -126,8 +126,11 @@ class RecordingTask:
         here with each window's fit at hand for the channels' RMS, which a ``HistoryWindow`` lacks)."""
         method = self.options.method
         fitter = WindowFitter(method=method)
+        grid = list(sliding_windows(data, self.window, self.step))
+        if not grid:
+            raise DataError(f"no window of {self.window:g} s fits in {data.t[0]:.3f} - {data.t[-1]:.3f} s")
         out = []
-        for w in sliding_windows(data, self.window, self.step):
+        for w in grid:
             t0 = time.perf_counter()
             try:
                 fitted = fitter.fit(s.model, s.params, w)
