@@ -155,6 +155,6 @@ def run(args) -> int:
     outcome = run_batch(tasks, identity, args.output, scheduler=args.scheduler, workers=args.workers,
                         retry_errors=args.retry_errors, what=f"batch {kind}")
     print(f"wrote {args.output}: {outcome.rows} rows; {outcome.total} tasks, {outcome.computed} computed now, "
-          f"{outcome.skipped} done before" + (f"; {outcome.errors} tasks with an error row (its error column says "
-                                              "why)" if outcome.errors else ""))
+          f"{outcome.skipped} done before" + (f"; {outcome.errors} {'task' if outcome.errors == 1 else 'tasks'} with "
+                                              "an error row (its error column says why)" if outcome.errors else ""))
     return 3 if outcome.errors else 0
