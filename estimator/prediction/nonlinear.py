@@ -18,6 +18,9 @@ too.  The Jacobian comes from the linear path's exact sensitivities of the
 model linearised about the converged trajectory (the variational equations,
 discretised to second order: accurate to about 1e-3 of itself in strongly
 nonlinear cases, which steers Gauss-Newton and the Cramer-Rao bounds well).
+About the trajectory a nonlinear term's tangents follow the motion even where
+the term nearly vanishes, so the knots of their forcing follow the tangents,
+not only the system (:func:`estimator.prediction.varying.forcing_knots`).
 """
 
 from __future__ import annotations

@@ -36,12 +36,62 @@ the maps, cheaper than a second one at the knots)."""
 def knot_intervals(F: np.ndarray, change: float = KNOT_CHANGE) -> np.ndarray:
     """The intervals where a row of ``F`` has changed by ``change`` since the
     last such interval (each row on its own scale), the first and the last included."""
-    K = F.shape[0]
-    rows = np.maximum(np.linalg.norm(F[:-1], axis=2), 1e-300)
-    step = np.max(np.linalg.norm(np.diff(F, axis=0), axis=2) / rows, axis=1, initial=0.0)
-    walk = np.concatenate(([0.0], np.cumsum(step)))
-    return np.unique(np.concatenate(([0], np.searchsorted(walk, np.arange(0.0, walk[-1], change)),
-                                     [K - 1])))
+    return knots_of(row_change(F), change)
+
+
+def row_change(F: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
+    """The largest relative change of a row of ``F`` (K, ..., rows, cols) from each interval
+    to the next, each row on its own scale: shape (K - 1,).  With ``v`` (K, ..., rows) the
+    rows are those of ``[F v]``; either may be ``None`` (zero)."""
+    num = den = 0.0
+    for a in (F, None if v is None else v[..., None]):
+        if a is not None:
+            d = np.diff(a, axis=0)
+            num = num + np.einsum("k...j,k...j->k...", d, d)
+            den = den + np.einsum("k...j,k...j->k...", a[:-1], a[:-1])    # squared row norms
+    ratio = np.asarray(num / np.maximum(den, 1e-300))
+    return np.sqrt(ratio.reshape(ratio.shape[0], ratio[:1].size).max(axis=1, initial=0.0))
+
+
+def knots_of(step: np.ndarray, change: float = KNOT_CHANGE) -> np.ndarray:
+    """The intervals where the walk of the relative changes ``step`` (K - 1,) passes a
+    multiple of ``change``, the first and the last included (linear in K, however dense)."""
+    walk = np.concatenate(([0.0], np.cumsum(np.minimum(step, 1e6))))   # a row leaving zero: capped
+    passed = np.floor(walk / change)
+    return np.unique(np.concatenate(([0], 1 + np.flatnonzero(np.diff(passed) > 0), [step.size])))
+
+
+def forcing_knots(mid, h, channels) -> np.ndarray:
+    """The knots of the sensitivity forcing when the tangents are known at every interval.
+
+    The forcing ``L(F, dF) z`` changes where ``F`` does and where the tangents
+    ``dF`` do.  About a trajectory (the nonlinear path) the tangents of a
+    nonlinear term follow the motion even where ``F`` barely changes (a cubic
+    stiffness near zero): knots on ``F`` alone would interpolate them between
+    distant knots.  The knots are therefore where a row of ``F``'s maps
+    ``[A b] h`` and ``[H_c h_c] h`` (the channels with dynamics) or of any of
+    their tangents has changed by ``KNOT_CHANGE``, each row on its own scale
+    (bounded above by the change of the row and that of ``h``).
+
+    Parameters
+    ----------
+    mid : tuple
+        The interval means ``((A, dA), (b, db), (H, dH), (h, dh))`` (tangents
+        ``(K, Q, ...)`` or ``None``).
+    h : ndarray (K,)
+        The intervals.
+    channels : sequence of int
+        The channels with dynamics (their instrument inputs enter ``F``).
+    """
+    (A, dA), (b, db), (H, dH), (hh, dh) = mid
+    pairs = [(A, b), (dA, db)]
+    if len(channels):
+        c = np.asarray(channels)
+        pairs += [(H[:, c], hh[:, c]), (None if dH is None else dH[:, :, c], None if dh is None else dh[:, :, c])]
+    steps = [row_change(M, v) for M, v in pairs if M is not None or v is not None]
+    # rows of ``X h``: at most (change of X) h'/h + |h' - h|/h
+    ratio = h[1:] / h[:-1]
+    return knots_of(np.max(steps, axis=0) * ratio + np.abs(ratio - 1.0))
 
 
 def _mean(pair):
@@ -65,7 +115,9 @@ def _maps(model, data, vals, Q, x_ref, h, value=None):
     tangents (they enter the Jacobian only) are evaluated at the samples
     bounding the knot intervals and interpolated linearly between them,
     where the system changes by less than ``KNOT_CHANGE``: that saves the
-    complex-step evaluation of every sample in every direction.
+    complex-step evaluation of every sample in every direction.  Where the
+    tangents are evaluated at every sample (about ``x_ref``, few samples), the
+    knots of the forcing follow the tangents too (:func:`forcing_knots`).
     """
     N = data.n
     if x_ref is None and data.constant_conditions:   # the same system at every sample: once
@@ -79,7 +131,9 @@ def _maps(model, data, vals, Q, x_ref, h, value=None):
 
     def every_sample(maps):
         sample = split_maps(maps, Q)
-        return tuple(_mean(p) for p in sample), sample, [m[:, 0] for m in maps], None
+        mid = tuple(_mean(p) for p in sample)
+        knots = forcing_knots(mid, h, sorted(Layout.of(model).slots)) if Q else None
+        return mid, sample, [m[:, 0] for m in maps], knots
 
     if x_ref is not None or Q == 0 or N <= FEW_SAMPLES:
         eps = 1e-3 * max(1.0, float(np.max(np.abs(x_ref)))) if x_ref is not None else 1.0
@@ -110,7 +164,8 @@ def sensitivity_forcing(system, F, h, z, other, s, knots=None) -> np.ndarray:
 
     The Frechet derivatives are formed as matrices at knots, wherever a row
     of the interval's ``F = M h`` has changed by ``KNOT_CHANGE`` since the last knot
-    (once for constant conditions and sampling), and interpolated linearly
+    (once for constant conditions and sampling; ``knots`` given: those, which
+    follow the tangents too, :func:`forcing_knots`), and interpolated linearly
     between knots: a relative error near ``KNOT_CHANGE**2`` for one small
     matrix product per sample.  When the knots would cost more than the
     per-sample Taylor series of the exact action (jittery sampling, few

@@ -100,6 +100,17 @@ def test_a_simulation_with_the_effect_is_fitted_back_to_its_truth(name):
         assert result.channels[c].rms < 1.1 * s, (c, result.channels[c].rms)
 
 
+@pytest.mark.parametrize("cma3", [0.0, -5.0, TRUE_VALUES["cubic_stiffness"]["Cma3"]])
+def test_the_nonlinear_sensitivities_agree_where_the_cubic_term_nearly_vanishes(cma3):
+    # about the trajectory the tangent of Cma3 follows the motion (delta^2) while F barely
+    # changes at small Cma3: knots on F alone interpolated it between distant knots (5e-2 at 0,
+    # 1e-2 at -5); the discretisation alone leaves about 1e-4
+    data, _, true = simulated(("cubic_stiffness",), TRUE_VALUES["cubic_stiffness"], duration=0.2)
+    model = Model(("cubic_stiffness",))
+    ps = at_truth(model, true).with_value("Cma3", cma3)
+    assert_jacobian_matches_differences(model, ps, data, 1e-3)
+
+
 @pytest.mark.parametrize("name", ["gyro_dynamics", "accel_dynamics"])
 def test_sensitivities_agree_when_only_the_instrument_is_free(name):
     # the instrument's steady start then carries the only complex direction (a real state and maps)
