@@ -29,6 +29,7 @@ information in the data.
 from __future__ import annotations
 
 import time
+
 import numpy as np
 
 from ..data import CHANNELS, FlightData
@@ -54,6 +55,9 @@ PROCESS_NOISE = (
 
 PROCESS_NOISE_NAMES = tuple(p.name for p in PROCESS_NOISE)
 assert PROCESS_NOISE_NAMES == NOISE_NAMES[:3]
+
+PROCESS_NOISE_KINDS = ("gusts", "moment")
+"""The kinds of process noise: ``gusts`` (``gust_variance``, ``gust_tau``) and ``moment`` (``q_moment``)."""
 
 METHODS = ("output-error", "filter-error")
 """The estimation methods a fit can take."""
@@ -100,9 +104,9 @@ def _trials(u, step, lo, hi):
             yield np.clip(u + alpha * 0.5 ** k * step, lo, hi)
 
 
-def _start_noise(model, pset, data, theta, floor) -> Noise:
+def _start_noise(model, pset, data, theta, floor, kinds=PROCESS_NOISE_KINDS) -> Noise:
     """The measurement noise at the floor; the disturbance, then the gusts, where the likelihood
-    is highest along each."""
+    is highest along each (those of ``kinds`` only; the others at zero)."""
     r = floor ** 2
     gust, moment = _scales(data, pset, floor)
     tau0 = PROCESS_NOISE[1].default
@@ -117,7 +121,11 @@ def _start_noise(model, pset, data, theta, floor) -> Noise:
         kept[noise.gust_tau] = out.transitions
         return out.cost if np.isfinite(out.cost) else INF
 
-    best_m = min((cost(Noise(0.0, tau0, k * moment, r)), k * moment) for k in (0.0,) + _STEPS)[1]
+    best_m = 0.0
+    if "moment" in kinds:
+        best_m = min((cost(Noise(0.0, tau0, k * moment, r)), k * moment) for k in (0.0,) + _STEPS)[1]
+    if "gusts" not in kinds:
+        return Noise(0.0, tau0, best_m, r)
     best = min((cost(Noise(k * gust, tau, best_m, r)), k * gust, tau) for k in _STEPS for tau in _TAUS)
     if not best[0] < cost(Noise(0.0, tau0, best_m, r)):
         return Noise(0.0, tau0, best_m, r)
@@ -126,7 +134,7 @@ def _start_noise(model, pset, data, theta, floor) -> Noise:
 
 @single_blas_thread
 def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int = MAX_ITERATIONS,
-                     step_tol: float = STEP_TOL) -> FitResult:
+                     step_tol: float = STEP_TOL, process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS) -> FitResult:
     """Fit ``start``'s model to ``data`` by the filter-error method, from the output-error fit
     ``start`` (see module docstring; ``estimator.fit(..., method="filter-error")`` makes both).
 
@@ -142,6 +150,9 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
         Fisher-scoring steps at most.
     step_tol : float
         Converged when the next step is below this fraction of every sigma.
+    process_noise : tuple of str
+        The kinds of process noise estimated (:data:`PROCESS_NOISE_KINDS`); the others are held
+        at zero. Fewer kinds leave the data less to explain by noise instead of by the model.
 
     Returns
     -------
@@ -178,7 +189,10 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     P = len(names)
     h = float(np.median(np.diff(data.t)))
     floor = channel_sigmas(data.y)
-    noise = _start_noise(model, pset, data, pset.vector(), floor)
+    unknown = set(process_noise) - set(PROCESS_NOISE_KINDS)
+    if unknown:
+        raise FitError(f"process noise {', '.join(sorted(unknown))}: expected some of {', '.join(PROCESS_NOISE_KINDS)}")
+    noise = _start_noise(model, pset, data, pset.vector(), floor, tuple(process_noise))
     # the working coordinates: the gusts' correlation time and the measurement variances by their
     # logarithms (positive, of any scale); the variance and the intensity as they are, at least 0
     logs = np.zeros(P + len(NOISE_NAMES), dtype=bool)
@@ -211,13 +225,16 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     if current is None:
         raise FitError("the filter cannot be run at the output-error solution")
     jacobians, evaluations, damping, converged = 1, 1, 0.0, False
-    free = np.ones(u.size, dtype=bool)
+    held = np.zeros(u.size, dtype=bool)             # the kinds of process noise not estimated
+    held[P:P + 2] = "gusts" not in process_noise
+    held[P + 2] = "moment" not in process_noise
+    free = ~held
     message = f"Fisher scoring did not converge in {max_iterations} steps"
     for _ in range(max_iterations):
         d = np.where(logs, natural(u), 1.0)                    # dx/du
         g = d * current.gradient()
         F = current.information() * np.outer(d, d)
-        free = np.ones(u.size, dtype=bool)
+        free = ~held
         for _ in range(u.size):             # the variances at zero stay there while the gradient pushes out
             if not free[P] or u[P] <= lo[P] and g[P] > 0:
                 free[P + 1] = False                     # no gusts: their correlation time means nothing
@@ -254,11 +271,11 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
             message = "no step lowers the negative log-likelihood"
             break
     x = natural(u)
-    return _result(model, data, pset, x, current, free, start, converged, jacobians, evaluations, message,
+    return _result(model, data, pset, x, current, free, held, start, converged, jacobians, evaluations, message,
                    time.perf_counter() - t0)
 
 
-def _result(model, data, pset, x, inn: Innovations, free, start, converged, jacobians, evaluations, message,
+def _result(model, data, pset, x, inn: Innovations, free, held, start, converged, jacobians, evaluations, message,
             seconds) -> FitResult:
     """The fit as a :class:`FitResult`.  The covariance holds the intensities at zero, where the
     bound holds them (their own sigma there is the information along them alone)."""
@@ -269,7 +286,7 @@ def _result(model, data, pset, x, inn: Innovations, free, start, converged, jaco
     inv = np.zeros_like(F)
     sub, null, _ = information_inverse(F[np.ix_(free, free)])
     inv[np.ix_(free, free)] = sub
-    for i in np.flatnonzero(~free):
+    for i in np.flatnonzero(~free & ~held):
         inv[i, i] = 1.0 / F[i, i] if F[i, i] > 0 else INF
     keep = list(range(P + 3))                            # the model's parameters and the process noise
     cov = inv[np.ix_(keep, keep)]

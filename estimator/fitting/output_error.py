@@ -20,7 +20,7 @@ from ..model.parameters import Entry, ParameterSet
 from ..threads import single_blas_thread
 from . import solver
 from .checks import better_fit, degenerate, missed_oscillation
-from .filter_error import METHODS, fit_filter_error
+from .filter_error import METHODS, PROCESS_NOISE_KINDS, fit_filter_error
 from .gauss_newton import STEP_TOL
 from .result import FitProgress, FitResult
 from .slide import slid
@@ -65,6 +65,7 @@ def parameters_for(model: Model, previous: ParameterSet | None = None) -> Parame
 def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         weights: Mapping[str, float] | None = None, guess: bool = True,
         max_passes: int = 8, max_evaluations: int = 200, method: str = "output-error",
+        process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS,
         progress: Callable[[FitProgress], None] | None = None) -> FitResult:
     """Fit ``model`` to ``data``.
 
@@ -92,6 +93,10 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         ``"filter-error"`` refines the output-error fit with process noise in the model
         (:func:`estimator.fitting.filter_error.fit_filter_error`): for flights pushed around by
         turbulence.
+    process_noise : tuple of str
+        With ``"filter-error"``: the kinds of process noise estimated, ``"gusts"`` and
+        ``"moment"`` (:data:`~estimator.fitting.filter_error.PROCESS_NOISE_KINDS`, both by
+        default); the others are held at zero.
     progress : callable, optional
         Called with a :class:`~estimator.fitting.result.FitProgress` after each model
         evaluation, whichever start it belongs to (what a long fit's progress line shows).
@@ -162,7 +167,7 @@ def fit(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         result = replace(result, warnings=result.warnings + (missed,))
     result = _timed(result, time.perf_counter() - t0)
     if method == "filter-error":
-        return fit_filter_error(result, data)
+        return fit_filter_error(result, data, process_noise=process_noise)
     return result
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from ..atmosphere import mach
 from ..data import FlightData
 from ..errors import DataError, SpinfitError
+from ..fitting.filter_error import PROCESS_NOISE_KINDS
 from ..fitting.result import FitResult
 from ..fitting.start import nonrolling_frequency
 from ..model.model import Model
@@ -210,7 +211,8 @@ def summarise(result: FitResult, data: FlightData, start_kind: str = "cold", sec
 
 
 def history(model: Model, template: ParameterSet, data: FlightData, window: float, step: float, *,
-            part: tuple[int, int] | None = None, method: str = "output-error") -> list[HistoryWindow]:
+            part: tuple[int, int] | None = None, method: str = "output-error",
+            process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS) -> list[HistoryWindow]:
     """Fit every window of ``data``, each from the one before.
 
     Parameters
@@ -226,6 +228,8 @@ def history(model: Model, template: ParameterSet, data: FlightData, window: floa
         fitted cold): how a caller shares a flight among processes.
     method : {"output-error", "filter-error"}
         The estimation method of every window (:class:`~estimator.windows.policy.WindowFitter`).
+    process_noise : tuple of str
+        With ``"filter-error"``: the kinds of process noise estimated (both by default).
 
     Returns
     -------
@@ -248,14 +252,14 @@ def history(model: Model, template: ParameterSet, data: FlightData, window: floa
     """
     grid = list(sliding_windows(data, window, step))
     a, b = part if part is not None else (0, len(grid))
-    fitter = WindowFitter(method=method)
+    fitter = WindowFitter(method=method, process_noise=process_noise)
     out = []
     for w in grid[a:b]:
         t0 = time.perf_counter()
         try:
             fitted = fitter.fit(model, template, w)
         except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            fitter = WindowFitter(method=method)      # the next window starts afresh
+            fitter = WindowFitter(method=method, process_noise=process_noise)      # the next window starts afresh
             V, qbar = float(np.mean(w.V)), float(np.mean(w.qbar))
             out.append(HistoryWindow(float(w.t[0]), float(w.t[-1]), float("nan"), qbar, V, float(np.mean(w.p)),
                                      {}, {}, None, nonrolling_frequency(w), False,

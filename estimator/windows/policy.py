@@ -26,7 +26,7 @@ import numpy as np
 
 from ..data import FlightData
 from ..errors import DataError, SpinfitError
-from ..fitting.filter_error import METHODS, fit_filter_error
+from ..fitting.filter_error import METHODS, PROCESS_NOISE_KINDS, fit_filter_error
 from ..fitting.noise import noise_floor
 from ..fitting.output_error import fit, refit
 from ..fitting.result import FitResult, misfit
@@ -169,6 +169,9 @@ class WindowFitter:
         start of its filter-error fit (:func:`estimator.fitting.filter_error.fit_filter_error`),
         which is the window's result; the next window starts from the output-error fit. Every
         window is then fitted exactly (the recursion is output error's).
+    process_noise : tuple of str
+        With ``"filter-error"``: the kinds of process noise estimated
+        (:data:`~estimator.fitting.filter_error.PROCESS_NOISE_KINDS`, both by default).
 
     Examples
     --------
@@ -185,7 +188,8 @@ class WindowFitter:
     """
 
     def __init__(self, *, estimator: Estimator | str = Estimator.WINDOWS,
-                 weights: Mapping[str, float] | None = None, method: str = "output-error"):
+                 weights: Mapping[str, float] | None = None, method: str = "output-error",
+                 process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS):
         try:
             self.estimator = Estimator(estimator)
         except ValueError:
@@ -198,7 +202,11 @@ class WindowFitter:
                             "method every window is fitted exactly (estimator windows)")
         if method == "filter-error" and weights is not None:
             raise DataError("the filter-error method estimates the measurement noise: it takes no explicit weights")
+        unknown = sorted(set(process_noise) - set(PROCESS_NOISE_KINDS))
+        if unknown:
+            raise DataError(f"process noise {', '.join(unknown)}: expected some of {', '.join(PROCESS_NOISE_KINDS)}")
         self.method = method
+        self.process_noise = tuple(process_noise)
         self.weights = weights
         self.previous: WindowFit | None = None
         self._recursion: RecursiveWindows | None = None
@@ -269,7 +277,7 @@ class WindowFitter:
             raise DataError(why)
         exact = self._done(self.fit_exact(model, template, data, floor))
         try:
-            result = fit_filter_error(exact.result, data)
+            result = fit_filter_error(exact.result, data, process_noise=self.process_noise)
         except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             return WindowFit(exact.result, exact.start, f"filter error failed ({exc}): the output-error fit",
                              exact.misfit)

@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from estimator.fitting.filter_error import METHODS
+from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
 from estimator.fitting.output_error import fit
 from estimator.fitting.result import FitProgress
 from replay.recording import read_recording
@@ -42,6 +42,19 @@ def add_method_argument(p):
                    help="output-error (default): all misfit is sensor noise; filter-error: a Kalman filter "
                         "inside the likelihood, with gusts and a moment disturbance estimated as process noise "
                         "(for real flights pushed around by turbulence: honest sigmas; docs/model.md)")
+    p.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
+                   help="with --method filter-error, the process noise estimated (default both; the others held "
+                        "at zero): gusts on the angles of attack and sideslip, a pitch and yaw moment disturbance")
+
+
+def process_noise_kinds(text: str) -> tuple[str, ...]:
+    """``gusts,moment`` -> ``("gusts", "moment")``; an unknown kind: an argparse error naming it."""
+    kinds = tuple(k.strip() for k in text.split(",") if k.strip())
+    unknown = [k for k in kinds if k not in PROCESS_NOISE_KINDS]
+    if unknown or not kinds:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected some of {', '.join(PROCESS_NOISE_KINDS)}, "
+                                         "comma-separated")
+    return kinds
 
 
 def add_arguments(p):
@@ -116,7 +129,8 @@ def run(args) -> int:
     if args.progress is not False:
         line = ProgressLine(sys.stderr, after=0.0 if args.progress else PROGRESS_AFTER)
     try:
-        result = fit(s.model, data, s.params, weights=weights, method=args.method, progress=line)
+        result = fit(s.model, data, s.params, weights=weights, method=args.method,
+                     process_noise=args.process_noise, progress=line)
     finally:
         if line is not None:
             line.close()

@@ -10,6 +10,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 from estimator.errors import DataError
+from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
 from estimator.windows.along import history, windows_in
 
 from .fit import add_method_argument, add_model_arguments, load
@@ -32,12 +33,13 @@ def add_arguments(p):
 
 
 def _part(job):
-    model, params, data, window, step, part, method = job
+    model, params, data, window, step, part, method, kinds = job
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return history(model, params, data, window, step, part=part, method=method)
+    return history(model, params, data, window, step, part=part, method=method, process_noise=kinds)
 
 
-def run_history(model, params, data, window, step, workers: int, method: str = "output-error"):
+def run_history(model, params, data, window, step, workers: int, method: str = "output-error",
+                process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS):
     """The windows, shared among ``workers`` processes in contiguous stretches."""
     if not (window > 0 and step > 0):
         raise DataError(f"--window {window} and --step {step} must be positive")
@@ -46,9 +48,9 @@ def run_history(model, params, data, window, step, workers: int, method: str = "
         raise DataError(f"no window of {window} s fits in {data.t[0]:.3f} - {data.t[-1]:.3f} s")
     k = max(1, min(workers, n // 4 or 1))        # a stretch holds at least 4 windows
     if k == 1:
-        return history(model, params, data, window, step, method=method)
+        return history(model, params, data, window, step, method=method, process_noise=process_noise)
     edges = [round(i * n / k) for i in range(k + 1)]
-    jobs = [(model, params, data, window, step, (edges[i], edges[i + 1]), method) for i in range(k)]
+    jobs = [(model, params, data, window, step, (edges[i], edges[i + 1]), method, process_noise) for i in range(k)]
     with ProcessPoolExecutor(max_workers=k) as pool:
         return [w for part in pool.map(_part, jobs) for w in part]
 
@@ -139,7 +141,8 @@ def summary_line(windows) -> str:
 def run(args) -> int:
     rec, s, data = load(args)
     t0 = time.perf_counter()
-    windows = run_history(s.model, s.params, data, args.window, args.step, args.workers, args.method)
+    windows = run_history(s.model, s.params, data, args.window, args.step, args.workers, args.method,
+                          args.process_noise)
     wall = time.perf_counter() - t0
     if args.csv:
         write_csv(windows, args.csv)
@@ -150,7 +153,8 @@ def run(args) -> int:
         write_history(windows, args.rrd)
     if args.json:
         print(json.dumps({"windows": [w.to_dict() for w in windows], "summary": {**summary(windows), "wall_seconds": wall},
-                          "model": str(s.model), "method": args.method}))
+                          "model": str(s.model), "method": args.method,
+                          "process_noise": list(args.process_noise) if args.method == "filter-error" else []}))
     else:
         print(report(windows))
         print(f"{wall:.1f} s wall time on {args.workers} worker(s), {args.method}", file=sys.stderr)

@@ -91,3 +91,20 @@ def test_the_service_fits_its_windows_by_filter_error(turbulent):
     assert latest["method"] == "filter-error" and latest["start"] in ("warm", "cold")
     assert latest["parameters"]["gust_variance"]["value"] > 0
     assert abs(latest["parameters"]["Cmq"]["value"] - TRUTH["Cmq"]) < 3 * latest["parameters"]["Cmq"]["sigma"]
+
+
+def test_history_estimates_only_the_process_noise_asked_for(turbulent, capsys):
+    path, _ = turbulent
+    assert main(["history", str(path), "--window", "0.6", "--step", "0.6", *MODEL, "--method", "filter-error",
+                 "--process-noise", "gusts", "--workers", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["process_noise"] == ["gusts"]
+    for w in out["windows"]:
+        p = w["parameters"]
+        assert p["q_moment"]["value"] == 0.0 and p["gust_variance"]["value"] > 0
+        assert abs(p["Cmq"]["value"] - TRUTH["Cmq"]) < 3 * p["Cmq"]["sigma"]
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", str(path), *MODEL, "--method", "filter-error", "--process-noise", "gusts,wind"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1
+    assert "'gusts,wind': expected some of gusts, moment" in err

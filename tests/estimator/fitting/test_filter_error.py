@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from estimator import FlightData, FlightHistory, Model, Vehicle, fit, predict, simulate
+from estimator.errors import FitError
 from estimator.fitting.filter_error import fit_filter_error
 from estimator.prediction.filter import Noise, innovations
 from recordings import bundled
@@ -110,3 +111,31 @@ def test_in_turbulence_filter_error_finds_the_damping_that_output_error_loses():
     assert 0.3 < fe.value("gust_tau") / gusts["gust_tau"] < 3.0
     sig = np.array([c.sigma for c in fe.channels.values()])
     assert np.all(np.abs(sig / np.array(list(NOISE.values())) - 1) < 0.2)
+
+
+def test_process_noise_of_one_kind_holds_the_other_at_zero():
+    """Gusts alone in the data: the fit with gusts alone holds the moment disturbance at zero, finds
+    the same damping as the fit with both, and an unknown kind is refused by name."""
+    t = np.arange(600) * 1e-3
+    gusts = {"gust_sigma": 0.003, "gust_tau": 0.2}
+    sim = simulate(VEHICLE, FlightHistory.constant(500.0, 1.0e5, 50.0), TRUTH, ["gyro_dynamics"], t,
+                   [2.0, 6.0, 3.0, -1.0], noise=NOISE, seed=3, turbulence=gusts)
+    data = FlightData(t, sim.y, sim.V, sim.qbar, sim.p, VEHICLE)
+    model = Model(["gyro_dynamics"])
+    ps = model.default_parameters().fixed("gyro_wn", 150.0).fixed("gyro_zeta", 0.6)
+    oe = fit(model, data, ps)
+    both = fit_filter_error(oe, data)
+    only = fit_filter_error(oe, data, process_noise=("gusts",))
+    assert only.converged
+    assert only.value("q_moment") == 0.0 and only.sigma("q_moment") == 0.0
+    assert only.value("gust_variance") > 0
+    for n in ("Cmq", "Cma", "Cza"):
+        assert abs(only.value(n) - TRUTH[n]) < 3 * only.sigma(n), n
+        assert abs(only.value(n) - both.value(n)) < 0.5 * both.sigma(n), n
+    moment = fit_filter_error(oe, data, process_noise=("moment",))
+    assert moment.value("gust_variance") == 0.0 and moment.sigma("gust_variance") == 0.0
+    # the moment disturbance alone cannot mimic gusts that also push the accelerometers
+    assert moment.cost > only.cost
+    with pytest.raises(FitError, match="process noise wind: expected some of gusts, moment"):
+        fit_filter_error(oe, data, process_noise=("wind",))
+
