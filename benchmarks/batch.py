@@ -1,4 +1,4 @@
-"""Benchmark 10: ``spinfit batch`` on dask.distributed against a plain loop (issue 24).
+"""Benchmark 11: ``spinfit batch`` on dask.distributed against a plain loop (issue 24).
 
 Two workloads of the batch's own tasks (:mod:`service.batch.tasks`):
 
