@@ -8,6 +8,7 @@ import os
 
 from estimator import Scenario
 from estimator.errors import DataError, ParameterError
+from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
 
 from .sweep import Axis, applied, points
 from .tasks import FlightTask, ModelOptions, RecordingTask
@@ -45,7 +46,7 @@ def flight_key(seed: int, point) -> str:
 
 
 def flight_tasks(scenario: dict, sweep: tuple[Axis, ...], seeds: int, noisy: bool, schemes: tuple,
-                 methods: tuple, run: str) -> list[FlightTask]:
+                 methods: tuple, run: str, process_noise: tuple = PROCESS_NOISE_KINDS) -> list[FlightTask]:
     """Every seed at every point of the sweep (the seeds outermost: an interrupted sweep has
     covered every point alike); each point's scenario checked here, in one line."""
     grid = points(sweep)
@@ -60,16 +61,19 @@ def flight_tasks(scenario: dict, sweep: tuple[Axis, ...], seeds: int, noisy: boo
         if noisy and sc.noisy_variant is None:
             raise ParameterError("--noisy: the scenario has no noisy_variant_sigma")
         scenarios.append(d)
-    return [FlightTask(flight_key(seed, point), d, seed, point, noisy, schemes, methods, run)
+    return [FlightTask(flight_key(seed, point), d, seed, point, noisy, schemes, methods, run, process_noise)
             for seed in range(seeds) for point, d in zip(grid, scenarios)]
 
 
-def flight_identity(scenario: dict, sweep: tuple[Axis, ...], noisy: bool, schemes: tuple, methods: tuple) -> dict:
+def flight_identity(scenario: dict, sweep: tuple[Axis, ...], noisy: bool, schemes: tuple, methods: tuple,
+                    process_noise: tuple = PROCESS_NOISE_KINDS) -> dict:
     """What decides a sweep's rows: the scenario's contents, what is swept (not its values: more of
-    them only add tasks), the noise variant, the schemes and the methods."""
+    them only add tasks), the noise variant, the schemes, the methods and, with the filter-error
+    method, the process noise it estimates."""
     digest = hashlib.sha256(json.dumps(scenario, sort_keys=True).encode()).hexdigest()[:16]
     return {"command": "simulate", "scenario_sha256": digest, "swept": [a.name for a in sweep], "noisy": noisy,
-            "schemes": list(schemes), "methods": list(methods)}
+            "schemes": list(schemes), "methods": list(methods),
+            "process_noise": list(process_noise) if "filter-error" in methods else []}
 
 
 __all__ = ["recording_tasks", "recording_identity", "flight_tasks", "flight_identity", "flight_key"]

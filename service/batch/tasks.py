@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from estimator import FlightData, Scenario, Vehicle, WindowFitter, auto, diagnose, fit, sliding_windows
 from estimator.errors import DataError, SpinfitError
+from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
 from estimator.windows.along import summarise
 from replay import read_recording
 
@@ -37,11 +38,14 @@ class ModelOptions:
     vehicle: Vehicle | None = None
     weights: dict | None = None
     method: str = "output-error"
+    process_noise: tuple = PROCESS_NOISE_KINDS
 
     def identity(self) -> dict:
-        """What decides the results (a resumed batch must have the same)."""
+        """What decides the results (a resumed batch must have the same); the process noise only
+        with the filter-error method, which estimates it."""
         return {"effects": self.effects, "fix": list(self.fix), "free": list(self.free), "guess": list(self.guess),
                 "start": self.start, "end": self.end, "weights": self.weights, "method": self.method,
+                "process_noise": list(self.process_noise) if self.method == "filter-error" else [],
                 "vehicle": None if self.vehicle is None else self.vehicle.as_dict()}
 
 
@@ -98,7 +102,7 @@ class RecordingTask:
         data = rec.flight_data(o.vehicle, o.start, o.end)
         read = {"read_report": "; ".join(rec.report.lines())}
         if self.kind == "fit":
-            result = fit(s.model, data, s.params, weights=o.weights, method=o.method)
+            result = fit(s.model, data, s.params, weights=o.weights, method=o.method, process_noise=o.process_noise)
             return [{**read, **_fit_row(result, data)}]
         if self.kind == "diagnose":
             return [{**read, **self._diagnosis_row(s, data)}]
@@ -125,7 +129,7 @@ class RecordingTask:
         """Every window, each from the one before, as :func:`estimator.history` fits them (its loop,
         here with each window's fit at hand for the channels' RMS, which a ``HistoryWindow`` lacks)."""
         method = self.options.method
-        fitter = WindowFitter(method=method)
+        fitter = WindowFitter(method=method, process_noise=self.options.process_noise)
         grid = list(sliding_windows(data, self.window, self.step))
         if not grid:
             raise DataError(f"no window of {self.window:g} s fits in {data.t[0]:.3f} - {data.t[-1]:.3f} s")
@@ -135,7 +139,7 @@ class RecordingTask:
             try:
                 fitted = fitter.fit(s.model, s.params, w)
             except (SpinfitError, ValueError, ArithmeticError) as exc:
-                fitter = WindowFitter(method=method)      # the next window starts afresh
+                fitter = WindowFitter(method=method, process_noise=self.options.process_noise)      # the next window starts afresh
                 out.append({"start": float(w.t[0]), "end": float(w.t[-1]), "converged": False,
                             "warnings": f"not fitted: {type(exc).__name__}: {exc}", "start_kind": "cold"})
                 continue
@@ -166,6 +170,8 @@ class FlightTask:
         The scenario's ``noisy_variant_sigma`` instead of ``noise_sigma``.
     schemes, methods : tuple of str
     run : str
+    process_noise : tuple of str
+        With the filter-error method: the kinds of process noise estimated.
     """
 
     key: str
@@ -176,6 +182,7 @@ class FlightTask:
     schemes: tuple
     methods: tuple
     run: str
+    process_noise: tuple = PROCESS_NOISE_KINDS
 
     def columns(self) -> dict:
         return {"task": self.key, "kind": "simulate", "seed": self.seed,
@@ -194,7 +201,8 @@ class FlightTask:
             for method in self.methods:
                 t0 = time.perf_counter()
                 try:
-                    result = fit(model, data, params, weights=scheme_weights(sc, method), method=method)
+                    result = fit(model, data, params, weights=scheme_weights(sc, method), method=method,
+                                 process_noise=self.process_noise)
                 except (SpinfitError, ValueError, ArithmeticError) as exc:
                     rows.append({"scheme": scheme, "method": method, "converged": False,
                                  "error": f"{type(exc).__name__}: {exc}"})

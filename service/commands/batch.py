@@ -11,7 +11,7 @@ from __future__ import annotations
 import uuid
 
 from estimator.errors import ParameterError
-from estimator.fitting.filter_error import METHODS
+from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
 from replay.json_file import read_json
 from replay.vehicle_file import load_vehicle
 
@@ -22,7 +22,7 @@ from ..batch.sweep import axes
 from ..batch.tasks import ModelOptions
 from ..options import parse_weights, setup, split_names
 from ..settings import check_writable
-from .fit import add_method_argument, add_model_options
+from .fit import add_method_argument, add_model_options, process_noise_kinds
 
 NAME = "batch"
 HELP = "fit, diagnose or run the history of many recordings, or sweep a simulated scenario, on a Dask cluster"
@@ -79,6 +79,9 @@ def add_arguments(p):
                    help="sweep a scenario value (or NAME=V1,V2,...); repeatable: every combination")
     s.add_argument("--method", default="output-error", metavar="METHOD,...",
                    help=f"estimation methods, comma-separated ({', '.join(METHODS)}; default output-error)")
+    s.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
+                   help="with the filter-error method, the process noise estimated (default both; the others held "
+                        "at zero)")
     s.add_argument("--schemes", default=",".join(SCHEMES), metavar="SCHEME,...",
                    help="standard: ideal sensors; instrument: the instruments' dynamics at their handbook values "
                         f"(default {','.join(SCHEMES)})")
@@ -116,7 +119,8 @@ def _model_options(args, weights=None) -> ModelOptions:
     return ModelOptions(effects=args.effects, fix=tuple(args.fix or ()), free=tuple(args.free or ()),
                         guess=tuple(args.guess or ()), start=args.start, end=args.end,
                         vehicle=load_vehicle(args.vehicle) if args.vehicle else None, weights=weights,
-                        method=getattr(args, "method", "output-error"))
+                        method=getattr(args, "method", "output-error"),
+                        process_noise=getattr(args, "process_noise", PROCESS_NOISE_KINDS))
 
 
 def run(args) -> int:
@@ -134,8 +138,8 @@ def run(args) -> int:
         sweep = axes(scenario, args.vary)
         schemes = _choices(args.schemes, SCHEMES, "--schemes")
         methods = _choices(args.method, METHODS, "--method")
-        tasks = flight_tasks(scenario, sweep, args.seeds, args.noisy, schemes, methods, run_id)
-        identity = flight_identity(scenario, sweep, args.noisy, schemes, methods)
+        tasks = flight_tasks(scenario, sweep, args.seeds, args.noisy, schemes, methods, run_id, args.process_noise)
+        identity = flight_identity(scenario, sweep, args.noisy, schemes, methods, args.process_noise)
     else:
         output_is_not_an_input(args.output, args.recordings)
         options = _model_options(args, parse_weights(getattr(args, "weights", None)))
