@@ -320,7 +320,7 @@ def build_pipeline(settings: Settings, on_event: Callable[[str, str], None] | No
     worker = WindowWorker(fs, vehicle, window=settings.window, step=settings.step, instruments=instruments,
                           weights=parse_weights(settings.weights), max_backlog=settings.max_backlog,
                           history=settings.history, estimator=settings.estimator_used, method=settings.method,
-                          skip=source.live)
+                          process_noise=settings.process_noise, skip=source.live)
     metadata["vehicle"] = vehicle.as_dict()
     if instruments:
         metadata["instruments"] = instruments

@@ -95,9 +95,9 @@ class RerunTargetError(SpinfitError, ValueError):
 
 FLUSH_SECONDS = 0.25
 """Wall seconds between sends to the stream: a send costs far more than the values it
-carries, and takes the interpreter from the fits (on the pipeline benchmark the sink's thread
-used 0.87 s of CPU at 0.1 s, 0.4 s at 0.25 s); a live view that moves four times a second
-still follows the flight."""
+carries, and takes the interpreter from the fits (the sink's CPU at 0.1 s and at 0.25 s:
+benchmarks/README.md, "Figures behind the constants"); a live view that moves four times a
+second still follows the flight."""
 
 
 class _Windows(list):

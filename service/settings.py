@@ -14,7 +14,7 @@ from typing import Mapping
 
 from estimator.data import Vehicle
 from estimator.errors import SpinfitError
-from estimator.fitting.filter_error import METHODS
+from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
 
 from .serial_source import DEFAULT_BAUD
 from .worker import ESTIMATORS, MIN_SAMPLES
@@ -70,6 +70,9 @@ class Settings:
         ``output-error`` (the default) or ``filter-error`` (each window's output-error fit then
         fitted by the filter-error method, :class:`estimator.windows.policy.WindowFitter`; the
         windows are then fitted exactly, ``auto`` resolves to ``windows``).
+    process_noise : tuple of str
+        With ``filter-error``: the kinds of process noise estimated, ``gusts`` and ``moment``
+        (both by default).
     max_backlog : int
         Complete windows that may wait for the fitter.  From a serial source, when more
         are waiting the oldest are skipped (and counted), so the worker catches up with
@@ -109,6 +112,7 @@ class Settings:
     step: float = 0.25
     estimator: str = AUTO
     method: str = "output-error"
+    process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS
     max_backlog: int = 1
     history: int = 10_000
     host: str = "127.0.0.1"
@@ -134,6 +138,10 @@ class Settings:
             raise SettingsError(f"estimator {self.estimator!r}: expected one of {', '.join((AUTO,) + ESTIMATORS)}")
         if self.method not in METHODS:
             raise SettingsError(f"method {self.method!r}: expected one of {', '.join(METHODS)}")
+        unknown = sorted(set(self.process_noise) - set(PROCESS_NOISE_KINDS))
+        if unknown or not self.process_noise:
+            raise SettingsError(f"process noise {', '.join(unknown) or '(none)'}: expected some of "
+                                f"{', '.join(PROCESS_NOISE_KINDS)}")
         if self.method == "filter-error" and self.estimator == "recursive":
             raise SettingsError("--estimator recursive updates output-error fits: with --method filter-error every "
                                 "window is fitted exactly (--estimator windows or auto)")

@@ -35,6 +35,7 @@ import numpy as np
 
 from estimator.data import FlightData, Vehicle
 from estimator.errors import DataError, FitError, SpinfitError
+from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
 from estimator.fitting.output_error import parameters_for
 from estimator.fitting.result import FitResult
 from estimator.model.model import Model
@@ -154,6 +155,8 @@ class WindowWorker:
         (:class:`estimator.windows.policy.Estimator`).
     method : str
         ``"output-error"`` or ``"filter-error"`` (:class:`estimator.windows.policy.WindowFitter`).
+    process_noise : tuple of str
+        With ``"filter-error"``: the kinds of process noise estimated (both by default).
     skip : bool
         True (a live source, which cannot wait): windows beyond ``max_backlog`` are skipped.
         False (a replay): none is; the producer calls :meth:`wait_room` before it adds more.
@@ -163,7 +166,8 @@ class WindowWorker:
                  instruments: Mapping[str, float] | None = None,
                  weights: Mapping[str, float] | None = None, max_backlog: int = 1,
                  history: int = 10_000, keep_recent: int = 8, clock: Callable[[], float] = time.monotonic,
-                 estimator: str = "windows", method: str = "output-error", skip: bool = True):
+                 estimator: str = "windows", method: str = "output-error",
+                 process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS, skip: bool = True):
         if estimator not in ESTIMATORS:
             raise DataError(f"estimator {estimator!r}: expected one of {', '.join(ESTIMATORS)}")
         if not (window > 0 and step > 0):
@@ -175,7 +179,8 @@ class WindowWorker:
                             f"overlap (step {step} s < window {window} s)")
         self.vehicle = vehicle
         self.estimator = estimator
-        self._fitter = WindowFitter(estimator=estimator, weights=weights, method=method)   # the fit thread's own
+        self._fitter = WindowFitter(estimator=estimator, weights=weights, method=method,   # the fit thread's own
+                                    process_noise=process_noise)
         self.method = method
         self.window, self.step = float(window), float(step)
         self.weights = weights

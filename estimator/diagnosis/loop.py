@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from ..data import FlightData
 from ..errors import SpinfitError
 from ..fitting.checks import better_fit, missed_oscillation
+from ..fitting.filter_error import PROCESS_NOISE_KINDS
 from ..fitting.output_error import fit, parameters_for, refit
 from ..model import effects as catalog
 from ..model.effects.base import Stage
@@ -90,7 +91,8 @@ class AutoStep:
 def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *,
          max_steps: int = 6, on_step=None, max_refits: int | None = None,
          time_limit: float | None = None, candidates=None, progress=None,
-         executor=None) -> tuple[AutoStep, ...]:
+         executor=None, method: str = "output-error",
+         process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS) -> tuple[AutoStep, ...]:
     """Add the best significant effect and refit, until the model is adequate.
 
     Between equivalent explanations the one with fewer parameters is added;
@@ -127,6 +129,12 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         each refit and each step (``task`` ``"step"``); an exception it raises stops the run.
     executor : concurrent.futures.Executor, optional
         Runs the candidates' refits (a process pool runs them in parallel).
+    method : {"output-error", "filter-error"}
+        With ``"filter-error"`` each step's diagnosis judges the candidates by the filter-error
+        likelihood too and stops where the misfit looks like process noise
+        (:func:`~estimator.diagnosis.verdict.diagnose`); the models stay output-error fits.
+    process_noise : tuple of str
+        With ``"filter-error"``: the kinds of process noise estimated (both by default).
 
     Returns
     -------
@@ -162,7 +170,8 @@ def auto(model: Model, data: FlightData, params: ParameterSet | None = None, *,
         left = None if max_refits is None else max_refits - spent
         remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
         d = diagnose(model, data, result=result, candidates=candidates, max_refits=left,
-                     time_limit=remaining, progress=progress, executor=executor, step=k)
+                     time_limit=remaining, progress=progress, executor=executor, step=k, method=method,
+                     process_noise=process_noise)
         spent += sum(1 for c in d.candidates if c.refitted or (c.error is not None and not untried(c)))
         cut = [c for c in d.candidates if untried(c)]
         stopped = None

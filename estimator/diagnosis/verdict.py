@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data import CHANNEL_UNITS, CHANNELS, GROUPS, FlightData
+from ..errors import DataError
 from ..fitting.checks import missed_oscillation
 from ..fitting.noise import noise_floor
 from ..fitting.output_error import fit
@@ -21,7 +22,10 @@ from ..model import effects as catalog
 from ..model.model import Model
 from ..model.parameters import ParameterSet
 from ..threads import single_blas_thread
+from ..fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
+from ..prediction.filter import applies
 from .candidates import TIME_CUT, Candidate, rank, unidentified, untried
+from .process_noise import ProcessNoiseCheck, check_process_noise
 from .residuals import ResidualAnalysis, analyse
 
 GROUP_WORDS = {"gyro": "the gyros (q, r)", "accel": "the accelerometers (ay, az)"}
@@ -48,6 +52,11 @@ class Diagnosis:
     evidence : tuple of str
         One sentence per finding.
     summary : str
+    method : str
+        ``"output-error"``, or ``"filter-error"``: the candidates judged by the filter-error
+        likelihood too, and process noise weighed against a missing effect (``process_noise``).
+    process_noise : ProcessNoiseCheck or None
+        With ``"filter-error"``: :class:`~estimator.diagnosis.process_noise.ProcessNoiseCheck`.
 
     Examples
     --------
@@ -76,10 +85,16 @@ class Diagnosis:
     unidentified: tuple[str, ...]
     evidence: tuple[str, ...]
     summary: str
+    method: str = "output-error"
+    process_noise: ProcessNoiseCheck | None = None
 
     @property
     def best(self) -> Candidate | None:
-        """The most explanatory significant candidate, if any."""
+        """The most explanatory significant candidate, if any (with ``"filter-error"``: the most
+        significant by the filter-error likelihood; its output-error refit)."""
+        if self.process_noise is not None:
+            b = self.process_noise.best
+            return None if b is None else next(c for c in self.candidates if c.effect == b.effect)
         return next((c for c in self.candidates if c.significant), None)
 
     def to_dict(self) -> dict:
@@ -105,6 +120,8 @@ class Diagnosis:
             "evidence": list(self.evidence),
             "summary": self.summary,
             "fit": self.result.to_dict(),
+            "method": self.method,
+            "process_noise": None if self.process_noise is None else self.process_noise.to_dict(),
         }
 
     def report(self) -> str:
@@ -140,6 +157,20 @@ class Diagnosis:
             lines.append("(significant first, then by x floor: the residual RMS after adding the effect over "
                          "the noise floor, geometric mean over the channels; 'screen': the score test turned "
                          "it away, no refit)")
+        pn = self.process_noise
+        if pn is not None:
+            lines += ["", "by the filter-error likelihood (process noise: " + ", ".join(pn.process_noise) + ")",
+                      f"{'':<20}{'signif.':>8}{'dBIC':>10}{'converged':>11}",
+                      f"{'process noise':<20}{'yes' if pn.significant else 'no':>8}{pn.delta_bic:>10.1f}"
+                      f"{'yes' if pn.result.converged else 'no':>11}"]
+            for c in pn.candidates:
+                if c.error is not None:
+                    lines.append(f"{c.effect:<20}{'failed':>8}{'':>10}  {c.error}")
+                    continue
+                lines.append(f"{c.effect:<20}{'yes' if c.significant else 'no':>8}{c.delta_bic:>10.1f}"
+                             f"{'yes' if c.result.converged else 'no':>11}")
+            lines.append("independent samples over samples, output error's residuals -> the filter's "
+                         "innovations: " + ", ".join(f"{ch} {a:.2f} -> {b:.2f}" for ch, (a, b) in pn.independence.items()))
         lines += ["", self.summary]
         return "\n".join(lines)
 
@@ -246,6 +277,18 @@ def _conclusion(cands, at_floor, unid) -> tuple[str, bool]:
     return text, adequate
 
 
+def _filter_conclusion(check: ProcessNoiseCheck, cands, text: str, adequate: bool) -> tuple[str, bool]:
+    """The conclusion when the candidates are judged by the filter-error likelihood too."""
+    if check.best is not None:
+        return check.sentence(), False
+    if check.significant:
+        left = [c.effect for c in cands if untried(c)]
+        if left:
+            return check.sentence() + f"; but {', '.join(left)} could not be tried", False
+        return check.sentence(), True
+    return text.rstrip(".") + "; " + check.sentence(), adequate
+
+
 def _verdict(cands, at_floor, unid) -> tuple[str, bool]:
     sig = [c for c in cands if c.significant]
     floor_ok = all(at_floor.values())
@@ -282,7 +325,8 @@ def _verdict(cands, at_floor, unid) -> tuple[str, bool]:
 def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None, *,
              result: FitResult | None = None, candidates=None, screening: bool = True,
              max_refits: int | None = None, time_limit: float | None = None, progress=None,
-             executor=None, step: int | None = None) -> Diagnosis:
+             executor=None, step: int | None = None, method: str = "output-error",
+             process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS) -> Diagnosis:
     """Diagnose ``model`` on ``data``.
 
     Every missing candidate is screened by a score test at the fit's solution and the
@@ -315,6 +359,12 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
         Runs the refits, e.g. a ``ProcessPoolExecutor`` to run them in parallel.
     step : int, optional
         The :func:`estimator.auto` step this diagnosis belongs to (for the progress reports).
+    method : {"output-error", "filter-error"}
+        ``"filter-error"`` also fits the model by filter error, weighs process noise against a
+        missing effect and judges output error's significant candidates by the filter-error
+        likelihood (:mod:`estimator.diagnosis.process_noise`); the model must be linear.
+    process_noise : tuple of str
+        With ``"filter-error"``: the kinds of process noise estimated (both by default).
 
     Examples
     --------
@@ -333,6 +383,10 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     >>> {c: round(ch.excess) for c, ch in d.analysis.channels.items()}      # rms over the noise floor
     {'q': 94, 'r': 81, 'ay': 118, 'az': 88}
     """
+    if method not in METHODS:
+        raise DataError(f"method {method!r}: expected one of {', '.join(METHODS)}")
+    if method == "filter-error" and applies(model, data):
+        raise DataError(applies(model, data))
     result = result or fit(model, data, params)
     floor = noise_floor(data.y)
     analysis = analyse(model, result.parameters, data, result.prediction, floor=floor)
@@ -355,10 +409,14 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     warned = [f"the fit itself warns: {'; '.join(warnings)}"] if warnings else []
     evidence = warned + _evidence(analysis, at_floor, float(data.t[-1] - data.t[0]))
     conclusion, adequate = _conclusion(cands, at_floor, unid)
+    check = None
+    if method == "filter-error":
+        check = check_process_noise(data, result, cands, tuple(process_noise))
+        conclusion, adequate = _filter_conclusion(check, cands, conclusion, adequate)
     summary = "; ".join(evidence + [conclusion]) if evidence else conclusion
     summary = summary[0].upper() + summary[1:]
     if not summary.endswith("."):
         summary += "."
-    return Diagnosis(result, analysis, cands, at_floor, tol, adequate, unid, tuple(evidence), summary)
+    return Diagnosis(result, analysis, cands, at_floor, tol, adequate, unid, tuple(evidence), summary, method, check)
 
 

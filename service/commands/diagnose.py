@@ -19,7 +19,7 @@ from estimator.diagnosis.loop import auto
 from estimator.diagnosis.verdict import diagnose
 
 from ..settings import check_writable
-from .fit import add_model_arguments, load
+from .fit import add_method_argument, add_model_arguments, load
 
 NAME = "diagnose"
 HELP = "compare the model with the measurements and rank the missing effects that would explain the misfit"
@@ -27,6 +27,7 @@ HELP = "compare the model with the measurements and rank the missing effects tha
 
 def add_arguments(p):
     add_model_arguments(p)
+    add_method_argument(p)
     p.add_argument("--auto", action="store_true",
                    help="add the best significant effect and refit, until the model is adequate")
     p.add_argument("--max-steps", type=int, default=6, help="with --auto: most effects to add (default 6)")
@@ -134,7 +135,7 @@ def run(args) -> int:
         with refit_pool(workers) as pool:
             if not args.auto:
                 d = diagnose(s.model, data, s.params, max_refits=args.max_refits, time_limit=args.time_limit,
-                             progress=bar, executor=pool)
+                             progress=bar, executor=pool, method=args.method, process_noise=args.process_noise)
                 bar.close()
                 print(json.dumps(d.to_dict()) if args.json else d.report())
                 return 0
@@ -173,4 +174,5 @@ def _auto(args, s, data, bar, pool):
     if not args.json:
         bar.write(f"{'':<47} residual RMS (x noise floor) per channel")
     return auto(s.model, data, s.params, max_steps=args.max_steps, on_step=show, max_refits=args.max_refits,
-                time_limit=args.time_limit, progress=bar, executor=pool)
+                time_limit=args.time_limit, progress=bar, executor=pool, method=args.method,
+                process_noise=args.process_noise)

@@ -41,7 +41,9 @@ def add_method_argument(p):
     p.add_argument("--method", choices=METHODS, default="output-error",
                    help="output-error (default): all misfit is sensor noise; filter-error: a Kalman filter "
                         "inside the likelihood, with gusts and a moment disturbance estimated as process noise "
-                        "(for real flights pushed around by turbulence: honest sigmas; docs/model.md)")
+                        "(for real flights pushed around by turbulence: honest sigmas; docs/model.md); with "
+                        "diagnose, the candidates judged by the filter-error likelihood and process noise weighed "
+                        "against a missing effect")
     p.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
                    help="with --method filter-error, the process noise estimated (default both; the others held "
                         "at zero): gusts on the angles of attack and sideslip, a pitch and yaw moment disturbance")

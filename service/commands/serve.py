@@ -10,7 +10,7 @@ import socket
 import threading
 import time
 
-from estimator.fitting.filter_error import METHODS
+from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
 from replay.vehicle_file import load_vehicle
 
 from ..console import say_line
@@ -19,6 +19,7 @@ from ..pipeline import build_pipeline
 from ..serial_source import DEFAULT_BAUD
 from ..settings import AUTO, Settings, SettingsError
 from ..worker import ESTIMATORS
+from .fit import process_noise_kinds
 from .record import positive_int, positive_seconds
 from .replay import speed
 
@@ -53,13 +54,15 @@ def add_model_arguments(p: argparse.ArgumentParser, effects: str = "") -> None:
     p.add_argument("--estimator", choices=(AUTO,) + ESTIMATORS, default=AUTO,
                    help="auto (default): recursive when --step is at most a quarter of --window, else windows; "
                         "windows: fit every window exactly; recursive: update each window from the previous one, "
-                        "propagating each sample once (windows must overlap; 4-5 times the throughput on 0.2 s "
-                        "windows every 20 ms, estimates within a fraction of a sigma of the exact fits, as close "
-                        "to the truth; a window it cannot update is fitted exactly: docs/model.md)")
+                        "propagating each sample once (windows must overlap; several times the throughput on short, "
+                        "dense windows, estimates within a fraction of a sigma of the exact fits: benchmarks/README.md, "
+                        "section 3; a window it cannot update is fitted exactly: docs/model.md)")
     p.add_argument("--method", choices=METHODS, default="output-error",
                    help="output-error (default) or filter-error: each window's output-error fit is then fitted "
                         "with a Kalman filter inside the likelihood, gusts and a moment disturbance estimated as "
                         "process noise (exact windows only; docs/model.md)")
+    p.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
+                   help="with --method filter-error, the process noise estimated (default both; the others held at zero)")
     p.add_argument("--max-backlog", type=positive_int, default=1, metavar="N",
                    help="complete windows that may wait for the fitter (default 1); from a serial link older ones "
                         "are skipped and counted, a replay waits for the fitter instead")
@@ -132,7 +135,7 @@ def settings_from(args, **overrides) -> Settings:
         replay=getattr(args, "replay", None), speed=getattr(args, "speed", 1.0), vehicle=vehicle,
         effects=tuple(split_names(args.effects)), fix=tuple(args.fix or ()),
         free=tuple(args.free or ()), guess=tuple(args.guess or ()), weights=args.weights, window=args.window,
-        step=args.step, estimator=args.estimator, method=args.method, max_backlog=args.max_backlog, host=args.host, port=args.port,
+        step=args.step, estimator=args.estimator, method=args.method, process_noise=args.process_noise, max_backlog=args.max_backlog, host=args.host, port=args.port,
         token=args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None,
         token_reads=args.token_reads, allowed_hosts=tuple(args.allowed_host or ()),
         rerun=getattr(args, "rerun", "off"), record=getattr(args, "record", None))

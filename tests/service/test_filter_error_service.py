@@ -1,5 +1,5 @@
-"""``--method filter-error`` through the window policy, ``spinfit history`` and the service, on a
-turbulent flight simulated with its truth."""
+"""``--method filter-error`` through the window policy, ``spinfit history``, ``spinfit diagnose``
+and the service, on a turbulent flight simulated with its truth."""
 
 from __future__ import annotations
 
@@ -80,8 +80,10 @@ def test_the_service_fits_its_windows_by_filter_error(turbulent):
         Settings(replay=str(path), method="filter-error", estimator="recursive")
     with pytest.raises(SettingsError, match="method 'kalman'"):
         Settings(replay=str(path), method="kalman")
+    with pytest.raises(SettingsError, match="process noise wind: expected some of gusts, moment"):
+        Settings(replay=str(path), method="filter-error", process_noise=("gusts", "wind"))
     settings = Settings(replay=str(path), speed=0.0, effects=("gyro_dynamics",), fix=("gyro_wn=150", "gyro_zeta=0.6"),
-                        window=0.6, step=0.15, method="filter-error", port=0)
+                        window=0.6, step=0.15, method="filter-error", process_noise=("gusts",), port=0)
     assert settings.estimator_used == "windows"          # auto would take the recursion at this overlap
     with serving(settings) as client:
         windows_done(client, expected=5)
@@ -90,6 +92,7 @@ def test_the_service_fits_its_windows_by_filter_error(turbulent):
     assert ingest["windows"]["fitted"] == 5 and ingest["windows"]["failed"] == 0
     assert latest["method"] == "filter-error" and latest["start"] in ("warm", "cold")
     assert latest["parameters"]["gust_variance"]["value"] > 0
+    assert latest["parameters"]["q_moment"]["value"] == 0.0          # not asked for: held at zero
     assert abs(latest["parameters"]["Cmq"]["value"] - TRUTH["Cmq"]) < 3 * latest["parameters"]["Cmq"]["sigma"]
 
 
@@ -108,3 +111,17 @@ def test_history_estimates_only_the_process_noise_asked_for(turbulent, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.count("\n") == 1
     assert "'gusts,wind': expected some of gusts, moment" in err
+
+
+def test_spinfit_diagnose_by_filter_error_calls_the_gusts_process_noise(turbulent, capsys):
+    path, _ = turbulent
+    assert main(["diagnose", str(path), *MODEL, "--method", "filter-error", "--process-noise", "gusts",
+                 "--workers", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    pn = out["process_noise"]
+    assert out["method"] == "filter-error" and pn["process_noise"] == ["gusts"]
+    assert pn["significant"] and pn["looks_like_process_noise"] and out["adequate"] is True
+    assert "the misfit looks like process noise" in out["summary"]
+    assert main(["diagnose", str(path), *MODEL, "--method", "filter-error", "--workers", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "by the filter-error likelihood (process noise: gusts, moment)" in text
