@@ -110,12 +110,14 @@ class RecordingTask:
 
     def _diagnosis_row(self, s, data) -> dict:
         if self.auto:
-            steps = auto(s.model, data, s.params, max_steps=self.max_steps, max_refits=self.max_refits)
+            steps = auto(s.model, data, s.params, max_steps=self.max_steps, max_refits=self.max_refits,
+                         method=self.options.method, process_noise=self.options.process_noise)
             d = steps[-1].diagnosis
             added = [st.added for st in steps if st.added]
             stopped = steps[-1].stopped
         else:
-            d = diagnose(s.model, data, s.params, max_refits=self.max_refits)
+            d = diagnose(s.model, data, s.params, max_refits=self.max_refits, method=self.options.method,
+                         process_noise=self.options.process_noise)
             added, stopped = [], None
         best = d.best
         return {**_fit_row(d.result, data), "verdict": d.summary, "adequate": bool(d.adequate),

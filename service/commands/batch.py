@@ -62,6 +62,7 @@ def add_arguments(p):
     d.add_argument("--auto", action="store_true", help="add the best significant effect and refit, until adequate")
     d.add_argument("--max-steps", type=int, default=6, help="with --auto: most effects to add (default 6)")
     d.add_argument("--max-refits", type=int, metavar="N", help="most candidate refits per recording")
+    add_method_argument(d)
 
     h = sub.add_parser("history", help="every window of every recording",
                        description="fit every window of every recording (warm-started along each), one row a window")

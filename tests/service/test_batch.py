@@ -207,8 +207,12 @@ def test_a_batch_diagnosis_gives_the_verdict_of_the_single_one(scheduler, tmp_pa
     assert row["verdict"] == d.summary and row["best_delta_bic"] == pytest.approx(d.best.delta_bic, rel=1e-9)
 
 
-def test_a_batch_filter_error_fit_estimates_only_the_process_noise_asked_for(scheduler, tmp_path, capsys):
-    # 0.6 s in gusts (the turbulent flight of test_filter_error_service.py, shorter)
+GUSTS_MODEL = ["--effects", "gyro_dynamics", "--fix", "gyro_wn=150", "--fix", "gyro_zeta=0.6"]
+
+
+@pytest.fixture(scope="module")
+def gusts(tmp_path_factory):
+    """0.6 s in gusts (the turbulent flight of test_filter_error_service.py, shorter), gyros modelled."""
     from estimator import FlightHistory, Vehicle, simulate
     from replay.recording import write_recording
     vehicle = Vehicle(10.0, 0.5, 0.02, 0.1, 0.007853981633974483)
@@ -217,12 +221,16 @@ def test_a_batch_filter_error_fit_estimates_only_the_process_noise_asked_for(sch
                    {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0, "gyro_wn": 150.0, "gyro_zeta": 0.6}, ["gyro_dynamics"], t,
                    [2.0, 6.0, 3.0, -1.0], noise={"q": 0.01, "r": 0.01, "ay": 0.1, "az": 0.1}, seed=5,
                    turbulence={"gust_sigma": 0.003, "gust_tau": 0.2})
-    rec = tmp_path / "gusts.mcap"
+    rec = tmp_path_factory.mktemp("gusts") / "gusts.mcap"
     ft = np.arange(61) / 100.0
     write_recording(rec, t, sim.y, ft, np.column_stack([np.full(ft.size, 500.0), np.full(ft.size, 1.0e5),
                                                         np.full(ft.size, 50.0)]),
                     {"vehicle": vehicle.as_dict(), "instruments": {"gyro_wn": 150.0, "gyro_zeta": 0.6}})
-    model = ["--effects", "gyro_dynamics", "--fix", "gyro_wn=150", "--fix", "gyro_zeta=0.6"]
+    return rec
+
+
+def test_a_batch_filter_error_fit_estimates_only_the_process_noise_asked_for(gusts, scheduler, tmp_path, capsys):
+    rec, model = gusts, GUSTS_MODEL
     out = str(tmp_path / "fe.parquet")
     assert main(["batch", "fit", str(rec), *model, "--method", "filter-error", "--process-noise", "gusts",
                  "-o", out, "--scheduler", scheduler]) == 0
@@ -239,6 +247,20 @@ def test_a_batch_filter_error_fit_estimates_only_the_process_noise_asked_for(sch
     assert main(["batch", "fit", str(rec), *model, "--method", "filter-error", "--process-noise", "moment",
                  "-o", out, "--scheduler", scheduler]) == 1
     assert "options.process_noise differ" in capsys.readouterr().err
+
+
+def test_a_batch_diagnosis_by_filter_error_calls_gusts_process_noise(gusts, scheduler, tmp_path):
+    # output error takes the gusts for a missing effect; the filter-error diagnosis for what they are
+    out = str(tmp_path / "fe-diagnose.parquet")
+    assert main(["batch", "diagnose", str(gusts), *GUSTS_MODEL, "--method", "filter-error", "--max-refits", "4",
+                 "-o", out, "--scheduler", scheduler]) == 0
+    (row,) = rows_of(out)
+    r = read_recording(str(gusts))
+    s = setup("gyro_dynamics", ["gyro_wn=150", "gyro_zeta=0.6"], None, None, r.instruments())
+    single = diagnose(s.model, r.flight_data(), s.params, max_refits=4, method="filter-error")
+    assert row["verdict"] == single.summary and "gusts" in row["verdict"]
+    assert row["best_effect"] is None and single.best is None
+    assert diagnose(s.model, r.flight_data(), s.params, max_refits=4).best is not None     # output error's
 
 
 def test_bad_options_fail_in_one_line_before_any_cluster(tmp_path, capsys):
