@@ -138,6 +138,10 @@ class ProcessNoiseCheck:
     def sentence(self) -> str:
         """What the filter-error likelihood says, in one sentence (no final stop)."""
         kinds = " and ".join(KIND_WORDS[k] for k in self.process_noise)
+        if not self.result.converged:
+            return (f"the filter-error fit of the model, with {kinds} as process noise, did not converge "
+                    f"({self.result.message}): the filter-error likelihood cannot weigh process noise against a "
+                    "missing effect here")
         oe = np.mean([v[0] for v in self.independence.values()])
         fe = np.mean([v[1] for v in self.independence.values()])
         white = (f"the filter's innovations hold {fe:.0%} independent samples against {oe:.0%} in "

@@ -91,8 +91,9 @@ class Diagnosis:
     @property
     def best(self) -> Candidate | None:
         """The most explanatory significant candidate, if any (with ``"filter-error"``: the most
-        significant by the filter-error likelihood; its output-error refit)."""
-        if self.process_noise is not None:
+        significant by the filter-error likelihood, its output-error refit, where the filter-error fit
+        converged)."""
+        if self.process_noise is not None and self.process_noise.result.converged:
             b = self.process_noise.best
             return None if b is None else next(c for c in self.candidates if c.effect == b.effect)
         return next((c for c in self.candidates if c.significant), None)
@@ -279,6 +280,8 @@ def _conclusion(cands, at_floor, unid) -> tuple[str, bool]:
 
 def _filter_conclusion(check: ProcessNoiseCheck, cands, text: str, adequate: bool) -> tuple[str, bool]:
     """The conclusion when the candidates are judged by the filter-error likelihood too."""
+    if not check.result.converged:                  # output error's verdict stands
+        return text.rstrip(".") + "; " + check.sentence(), adequate
     if check.best is not None:
         return check.sentence(), False
     if check.significant:

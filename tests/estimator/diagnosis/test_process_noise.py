@@ -77,3 +77,16 @@ def test_the_filter_error_diagnosis_refuses_what_it_cannot_fit(gusts_only):
     with pytest.raises(DataError, match="linear model"):
         diagnose(Model(["cubic_stiffness"]), gusts_only, method="filter-error")
 
+
+
+def test_a_filter_error_fit_that_does_not_converge_judges_nothing(gusts_only, monkeypatch):
+    """One Fisher-scoring step cannot converge: the verdict says so and keeps output error's."""
+    import estimator.diagnosis.process_noise as check
+    from estimator.fitting.filter_error import fit_filter_error
+
+    oe = diagnose(Model([]), gusts_only)
+    monkeypatch.setattr(check, "fit_filter_error", lambda *a, **k: fit_filter_error(*a, **k, max_iterations=1))
+    d = diagnose(Model([]), gusts_only, method="filter-error")
+    assert not d.process_noise.result.converged and not d.process_noise.significant
+    assert "did not converge" in d.summary and "cannot weigh process noise" in d.summary
+    assert d.adequate == oe.adequate and d.best.effect == oe.best.effect
