@@ -45,8 +45,11 @@ def connect(scheduler: str | None = None, workers: int | None = None):
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")       # the workers inherit it
         with warnings.catch_warnings(), deaf_to_ctrl_c():
             warnings.filterwarnings("ignore", message="Port .* is already in use")    # another port is taken
+            # the workers' own logs silenced up to CRITICAL: a task's error comes back as its row, a
+            # lost worker as the client's error, and what is left are complaints of a worker whose
+            # scheduler stopped first (an interrupted run on a busy machine: a heartbeat traceback)
             local = LocalCluster(n_workers=workers or cores(), threads_per_worker=1, processes=True,
-                                 silence_logs=logging.ERROR, dashboard_address=":8787")
+                                 silence_logs=logging.CRITICAL, dashboard_address=":8787")
         client = Client(local)
     try:
         check_workers(client, scheduler)
