@@ -146,7 +146,11 @@ def test_a_recording_that_fails_to_load_becomes_an_error_row(fleet, scheduler, t
 
 def test_an_interrupted_run_resumes_without_computing_anything_twice(scheduler, tmp_path):
     out = tmp_path / "resume.parquet"
-    argv = ["batch", "simulate", TABLE1, "--noisy", "--seeds", "6", "--vary", "gyro_wn=150,300", "--schemes",
+    # enough tasks that the interruption lands mid-run even on a loaded machine (the rows reach disk
+    # a second at a time: with a dozen quick tasks the run could end before the first part)
+    seeds = 30
+    total = 2 * seeds
+    argv = ["batch", "simulate", TABLE1, "--noisy", "--seeds", str(seeds), "--vary", "gyro_wn=150,300", "--schemes",
             "instrument", "-o", str(out)]
     # Ctrl-C on a terminal: SIGINT to the whole process group (the command and its local cluster)
     p = subprocess.Popen([sys.executable, "-m", "service.cli", *argv], cwd=ROOT, start_new_session=True,
@@ -159,19 +163,19 @@ def test_an_interrupted_run_resumes_without_computing_anything_twice(scheduler, 
     os.killpg(p.pid, signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
-    assert "Traceback" not in err and "run the same command again" in err
+    assert "Traceback" not in err and "run the same command again" in err, err
     assert not parts.exists()                           # merged into the table
     before = rows_of(out)
     done = {r["task"] for r in before}
-    assert 0 < len(done) < 12 and len(before) == len(done)
+    assert 0 < len(done) < total and len(before) == len(done), len(done)
     # the rerun (on the shared cluster) computes the rest and only the rest
     assert main([*argv, "--scheduler", scheduler]) == 0
     after = rows_of(out)
-    assert len(after) == 12 and len({r["task"] for r in after}) == 12
+    assert len(after) == total and len({r["task"] for r in after}) == total
     runs = {r["run"] for r in before}
     assert len(runs) == 1
     again = [r for r in after if r["run"] not in runs]
-    assert len(again) == 12 - len(done)
+    assert len(again) == total - len(done)
     assert {r["task"]: r["Cma"] for r in after if r["run"] in runs} == {r["task"]: r["Cma"] for r in before}
 
 
