@@ -15,15 +15,15 @@ import numpy as np
 from ..data import CHANNEL_UNITS, CHANNELS, GROUPS, FlightData
 from ..errors import DataError
 from ..fitting.checks import missed_oscillation
+from ..fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
 from ..fitting.noise import noise_floor
 from ..fitting.output_error import fit
 from ..fitting.result import FitResult
 from ..model import effects as catalog
 from ..model.model import Model
 from ..model.parameters import ParameterSet
-from ..threads import single_blas_thread
-from ..fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
 from ..prediction.filter import applies
+from ..threads import single_blas_thread
 from .candidates import TIME_CUT, Candidate, rank, unidentified, untried
 from .process_noise import ProcessNoiseCheck, check_process_noise
 from .residuals import ResidualAnalysis, analyse

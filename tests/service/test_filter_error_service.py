@@ -89,11 +89,15 @@ def test_the_service_fits_its_windows_by_filter_error(turbulent):
         windows_done(client, expected=5)
         latest = get(client, "/coefficients/latest").json()
         ingest = get(client, "/ingest").json()
+        diagnosis = get(client, "/diagnosis").json()
     assert ingest["windows"]["fitted"] == 5 and ingest["windows"]["failed"] == 0
     assert latest["method"] == "filter-error" and latest["start"] in ("warm", "cold")
     assert latest["parameters"]["gust_variance"]["value"] > 0
     assert latest["parameters"]["q_moment"]["value"] == 0.0          # not asked for: held at zero
     assert abs(latest["parameters"]["Cmq"]["value"] - TRUTH["Cmq"]) < 3 * latest["parameters"]["Cmq"]["sigma"]
+    # the diagnosis of the newest window: from its output-error refit, by the service's method
+    assert diagnosis["window"]["refitted"] and diagnosis["method"] == "filter-error"
+    assert diagnosis["process_noise"]["process_noise"] == ["gusts"] and diagnosis["process_noise"]["significant"]
 
 
 def test_history_estimates_only_the_process_noise_asked_for(turbulent, capsys):

@@ -49,7 +49,8 @@ class DiagnosisWindow(BaseModel):
     t_start: float
     t_end: float
     refitted: bool = Field(description="the newest window was fitted again, exactly, for the current model "
-                                       "(after a model change, or after a recursive update)")
+                                       "(after a model change, a recursive update, or a filter-error fit: the diagnosis "
+                                       "starts from an output-error fit)")
 
 
 class DiagnosisAnswer(BaseModel):
@@ -91,14 +92,18 @@ async def get_diagnosis(request: Request, pipeline: Pipeline = Depends(get_pipel
     latest = recent[-1]
     model, _, _ = pipeline.worker.model_state()
 
+    settings = pipeline.settings
+
     def work(progress):
         result = latest.fit
-        # a recursive update's outputs are linear models: the diagnosis compares exact fits
-        refitted = result.model.effects != model.effects or latest.start == "recursive"
+        # a recursive update's outputs are linear models: the diagnosis compares exact fits; and it
+        # starts from an output-error fit, whichever method fits the windows
+        refitted = (result.model.effects != model.effects or latest.start == "recursive"
+                    or result.method != "output-error")
         if refitted:
             result = fit(model, latest.data, parameters_for(model, result.parameters))
         answer = diagnose(model, latest.data, result=result, max_refits=max_refits, time_limit=time_limit,
-                          progress=progress)
+                          progress=progress, method=settings.method, process_noise=settings.process_noise)
         return answer, refitted
 
     try:
