@@ -246,9 +246,11 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     the noise passes starting from the current fit's levels: the step is most
     of the way there.  An instrument's dynamics or a delay, whose
     parameters shape the response, gets several starts placed by the measured
-    lag (:func:`nonlinear_starts`); each gets a short fit and the best is then
-    fitted to convergence, the noise passes starting from the current fit's
-    levels.  So does an effect whose start does not converge.  Every fit takes
+    lag (:func:`nonlinear_starts`); each gets a short fit, in that order, until
+    one converges and removes at least the misfit its screen predicted
+    (:attr:`~estimator.diagnosis.screen.Screen.explained`): the lag did not
+    mislead and the starts left are not tried.  The best is then fitted to
+    convergence, the noise passes starting from the current fit's levels.  So does an effect whose start does not converge.  Every fit takes
     Gauss-Newton steps first and the trust region only where they fail.
     """
     bigger = model.with_effect(effect)
@@ -275,11 +277,21 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
             continue
         if best is None or r.cost < best.cost:
             best = r
+        if start is not None and _as_screened(base, best, start):
+            break                               # the start the screen pointed to: no other needed
     if best is None:
         raise SpinfitError(f"the model with {effect} could not be fitted")
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
                         newton_first=True)
+
+
+def _as_screened(base: FitResult, r: FitResult, s: Screen) -> bool:
+    """A start's fit converged and removes at least the misfit the score test predicted
+    (:attr:`Screen.explained`, every sample counted, to within one unit): it lies in the basin
+    the linearised step points to, and the other starts are spared."""
+    every = np.full(len(base.channels), float(r.residuals.shape[0]))
+    return bool(r.converged and likelihood_ratio(base, r, every) >= s.explained - 1.0)
 
 
 NOT_TRIED = "not tried"
