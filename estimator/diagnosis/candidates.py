@@ -56,7 +56,7 @@ from ..model.model import Model
 from ..threads import single_blas_thread
 from .progress import Progress
 from .residuals import independent_samples
-from .screen import Screen, base_sensitivities, poorly_determined, screen
+from .screen import Screen, base_sensitivities, poorly_determined, screen, weighted_cost
 
 SIGNIFICANT_BIC = -10.0
 EQUIVALENT_LR = 10.0
@@ -247,9 +247,9 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     of the way there.  An instrument's dynamics or a delay, whose
     parameters shape the response, gets several starts placed by the measured
     lag (:func:`nonlinear_starts`); each gets a short fit, in that order, until
-    one converges and removes at least the misfit its screen predicted
-    (:attr:`~estimator.diagnosis.screen.Screen.explained`): the lag did not
-    mislead and the starts left are not tried.  The best is then fitted to
+    one converges to a cost no higher than its screen's linearised step
+    predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`): the
+    lag did not mislead and the starts left are not tried.  The best is then fitted to
     convergence, the noise passes starting from the current fit's levels.  So does an effect whose start does not converge.  Every fit takes
     Gauss-Newton steps first and the trust region only where they fail.
     """
@@ -287,11 +287,11 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
 
 
 def _as_screened(base: FitResult, r: FitResult, s: Screen) -> bool:
-    """A start's fit converged and removes at least the misfit the score test predicted
-    (:attr:`Screen.explained`, every sample counted, to within one unit): it lies in the basin
-    the linearised step points to, and the other starts are spared."""
-    every = np.full(len(base.channels), float(r.residuals.shape[0]))
-    return bool(r.converged and likelihood_ratio(base, r, every) >= s.explained - 1.0)
+    """A start's short fit converged to a cost, at the current fit's noise levels, no higher
+    than the score test's linearised step predicts (:attr:`Screen.weighted_cost`, to half a
+    unit: one of the likelihood-ratio statistic): it lies in the basin the step points to, or
+    a better one, and the other starts are spared."""
+    return bool(r.converged and weighted_cost(r.residuals, base) <= s.weighted_cost + 0.5)
 
 
 NOT_TRIED = "not tried"

@@ -87,6 +87,10 @@ class Screen:
     unidentified : tuple of str
         The effect's parameters the linearised information does not determine
         (:func:`poorly_determined`; judged only where ``start`` is given).
+    weighted_cost : float
+        ``0.5 sum (e / sigma)^2`` of the residuals after the linearised step weighted by the
+        current fit's noise levels ``sigma`` (its RMS per channel): the cost a refit at those
+        levels reaches in the basin the step points to, to first order.
 
     Examples
     --------
@@ -121,6 +125,7 @@ class Screen:
     passed: bool
     start: dict = field(default_factory=dict, repr=False)
     unidentified: tuple[str, ...] = ()
+    weighted_cost: float = float("inf")
 
     def to_dict(self) -> dict:
         return {"lr": self.lr, "delta_bic": self.delta_bic, "explained": self.explained,
@@ -203,8 +208,15 @@ def screen(model: Model, data: FlightData, base: FitResult, effect: str, fast_om
     dbic = -lr + len(cls.parameters) * math.log(max(n_eff.sum(), 2.0))
     explained = max(0.0, float(np.sum(data.n * gain)))
     rms = {c: float(np.sqrt(v)) for c, v in zip(base.channels, r1)}
+    weighted = weighted_cost(e0 - J @ step, base)
     return Screen(effect, lr, dbic, explained, rms, tuple(float(v) for v in n_eff), bool(dbic < PASS_BIC),
-                  start, unid)
+                  start, unid, weighted)
+
+
+def weighted_cost(e: np.ndarray, base: FitResult) -> float:
+    """``0.5 sum (e / sigma)^2`` of residuals ``e`` (N x 4), ``sigma`` the RMS of ``base`` per channel."""
+    sig = np.array([max(c.rms, 1e-300) for c in base.channels.values()])
+    return 0.5 * float(np.sum((e / sig[None, :]) ** 2))
 
 
 def poorly_determined(value: float, sigma: float | None, span: float, correlations) -> bool:
