@@ -249,8 +249,9 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     lag (:func:`nonlinear_starts`); each gets a short fit, in that order, until
     one converges to a cost no higher than its screen's linearised step
     predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`): the
-    lag did not mislead and the starts left are not tried.  The best is then fitted to
-    convergence, the noise passes starting from the current fit's levels.  So does an effect whose start does not converge.  Every fit takes
+    lag did not mislead and the starts left are not tried.  The best is then
+    fitted to convergence, the noise passes starting from the current fit's
+    levels.  So does an effect whose start does not converge.  Every fit takes
     Gauss-Newton steps first and the trust region only where they fail.
     """
     bigger = model.with_effect(effect)
