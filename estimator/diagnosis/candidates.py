@@ -56,7 +56,7 @@ from ..model.model import Model
 from ..threads import single_blas_thread
 from .progress import Progress
 from .residuals import independent_samples
-from .screen import Screen, base_sensitivities, poorly_determined, screen
+from .screen import Screen, base_sensitivities, poorly_determined, screen, weighted_cost
 
 SIGNIFICANT_BIC = -10.0
 EQUIVALENT_LR = 10.0
@@ -246,7 +246,10 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     the noise passes starting from the current fit's levels: the step is most
     of the way there.  An instrument's dynamics or a delay, whose
     parameters shape the response, gets several starts placed by the measured
-    lag (:func:`nonlinear_starts`); each gets a short fit and the best is then
+    lag (:func:`nonlinear_starts`); each gets a short fit, in that order, until
+    one converges to a cost no higher than its screen's linearised step
+    predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`): the
+    lag did not mislead and the starts left are not tried.  The best is then
     fitted to convergence, the noise passes starting from the current fit's
     levels.  So does an effect whose start does not converge.  Every fit takes
     Gauss-Newton steps first and the trust region only where they fail.
@@ -275,11 +278,21 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
             continue
         if best is None or r.cost < best.cost:
             best = r
+        if start is not None and _as_screened(base, best, start):
+            break                               # the start the screen pointed to: no other needed
     if best is None:
         raise SpinfitError(f"the model with {effect} could not be fitted")
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
                         newton_first=True)
+
+
+def _as_screened(base: FitResult, r: FitResult, s: Screen) -> bool:
+    """A start's short fit converged to a cost, at the current fit's noise levels, no higher
+    than the score test's linearised step predicts (:attr:`Screen.weighted_cost`, to half a
+    unit: one of the likelihood-ratio statistic): it lies in the basin the step points to, or
+    a better one, and the other starts are spared."""
+    return bool(r.converged and weighted_cost(r.residuals, base) <= s.weighted_cost + 0.5)
 
 
 NOT_TRIED = "not tried"
