@@ -46,6 +46,12 @@ def main(argv=None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    if hasattr(args, "process_noise"):
+        if args.process_noise is None:                  # the default: every kind
+            from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
+            args.process_noise = PROCESS_NOISE_KINDS
+        elif "filter-error" not in str(getattr(args, "method", "")):
+            parser.error("--process-noise needs --method filter-error (output error has no process noise)")
     try:
         return int(args._run(args) or 0)
     except SpinfitError as exc:

@@ -80,7 +80,7 @@ def add_arguments(p):
                    help="sweep a scenario value (or NAME=V1,V2,...); repeatable: every combination")
     s.add_argument("--method", default="output-error", metavar="METHOD,...",
                    help=f"estimation methods, comma-separated ({', '.join(METHODS)}; default output-error)")
-    s.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
+    s.add_argument("--process-noise", type=process_noise_kinds, default=None, metavar="gusts,moment",
                    help="with the filter-error method, the process noise estimated (default both; the others held "
                         "at zero)")
     s.add_argument("--schemes", default=",".join(SCHEMES), metavar="SCHEME,...",

@@ -49,7 +49,7 @@ def add_method_argument(p):
                         "(for real flights pushed around by turbulence: honest sigmas; docs/model.md); with "
                         "diagnose, the candidates judged by the filter-error likelihood and process noise weighed "
                         "against a missing effect")
-    p.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
+    p.add_argument("--process-noise", type=process_noise_kinds, default=None, metavar="gusts,moment",
                    help="with --method filter-error, the process noise estimated (default both; the others held "
                         "at zero): gusts on the angles of attack and sideslip, a pitch and yaw moment disturbance")
 

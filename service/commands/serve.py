@@ -10,7 +10,7 @@ import socket
 import threading
 import time
 
-from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
+from estimator.fitting.filter_error import METHODS
 from replay.vehicle_file import load_vehicle
 
 from ..console import say_line
@@ -61,7 +61,7 @@ def add_model_arguments(p: argparse.ArgumentParser, effects: str = "") -> None:
                    help="output-error (default) or filter-error: each window's output-error fit is then fitted "
                         "with a Kalman filter inside the likelihood, gusts and a moment disturbance estimated as "
                         "process noise (exact windows only; docs/model.md)")
-    p.add_argument("--process-noise", type=process_noise_kinds, default=PROCESS_NOISE_KINDS, metavar="gusts,moment",
+    p.add_argument("--process-noise", type=process_noise_kinds, default=None, metavar="gusts,moment",
                    help="with --method filter-error, the process noise estimated (default both; the others held at zero)")
     p.add_argument("--max-backlog", type=positive_int, default=1, metavar="N",
                    help="complete windows that may wait for the fitter (default 1); from a serial link older ones "

@@ -129,3 +129,13 @@ def test_spinfit_diagnose_by_filter_error_calls_the_gusts_process_noise(turbulen
     assert main(["diagnose", str(path), *MODEL, "--method", "filter-error", "--workers", "1"]) == 0
     text = capsys.readouterr().out
     assert "by the filter-error likelihood (process noise: gusts, moment)" in text
+
+
+@pytest.mark.parametrize("command", [["fit"], ["history", "--window", "0.6", "--step", "0.6"], ["diagnose"]])
+def test_process_noise_without_filter_error_is_refused_not_ignored(turbulent, command, capsys):
+    path, _ = turbulent
+    with pytest.raises(SystemExit) as exc:
+        main([command[0], str(path), *command[1:], *MODEL, "--process-noise", "gusts"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and err.count("\n") == 1
+    assert "--process-noise needs --method filter-error" in err
