@@ -8,6 +8,7 @@ set, with one-line errors naming what was wrong.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
@@ -15,6 +16,15 @@ from estimator.data import CHANNELS
 from estimator.errors import ParameterError
 from estimator.model.model import Model
 from estimator.model.parameters import ParameterSet
+
+
+def cores() -> int:
+    """The cores this process may run on: the default number of worker processes (``diagnose
+    --workers``, ``batch``'s local cluster)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:        # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def split_names(text: str | Iterable[str] | None) -> list[str]:

@@ -15,6 +15,7 @@ import threading
 import warnings
 from contextlib import contextmanager
 
+from ..options import cores
 from .errors import BatchError
 from .tasks import versions
 
@@ -22,18 +23,10 @@ WORKER_WAIT = 30.0
 """Seconds to wait for an existing cluster's first worker."""
 
 
-def cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:        # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
 @contextmanager
 def connect(scheduler: str | None = None, workers: int | None = None):
     """A ``distributed.Client``: to the scheduler at ``scheduler``, or to a local cluster of
-    ``workers`` processes (default :func:`cores`) started here and stopped on leaving."""
+    ``workers`` processes (default :func:`service.options.cores`) started here and stopped on leaving."""
     from distributed import Client, LocalCluster
     local = None
     if scheduler:
@@ -99,4 +92,4 @@ def threads(client) -> int:
     return max(1, sum(client.nthreads().values()))
 
 
-__all__ = ["connect", "check_workers", "cores", "threads", "WORKER_WAIT"]
+__all__ = ["connect", "check_workers", "threads", "WORKER_WAIT"]

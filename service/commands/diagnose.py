@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
@@ -18,6 +17,7 @@ from contextlib import contextmanager
 from estimator.diagnosis.loop import auto
 from estimator.diagnosis.verdict import diagnose
 
+from ..options import cores
 from ..settings import check_writable
 from .fit import add_method_argument, add_model_arguments, load
 
@@ -41,14 +41,6 @@ def add_arguments(p):
                    help="worker processes for the candidates' refits (default: one per core; 1: none)")
     p.add_argument("--rrd", metavar="PATH.rrd",
                    help="with --auto: write measured, model and residual of every step to a Rerun file")
-
-
-def workers_default() -> int:
-    """One worker per core this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:        # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 @contextmanager
@@ -129,7 +121,7 @@ def run(args) -> int:
     if args.rrd:
         check_writable("--rrd ", args.rrd)         # now, not after minutes of refits
     rec, s, data = load(args)
-    workers = workers_default() if args.workers is None else args.workers
+    workers = cores() if args.workers is None else args.workers
     bar = Bar(steps=args.auto)
     try:
         with refit_pool(workers) as pool:
