@@ -15,12 +15,13 @@ runs the check.
 
 from __future__ import annotations
 
-import re
 import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from example_blocks import quoted, write_or_check
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "batch.md"
@@ -45,10 +46,6 @@ def run(argv: list[str], folder: Path, scheduler: str | None) -> list[str]:
     return p.stdout.rstrip("\n").split("\n")
 
 
-def quoted(argv: list[str], lines: list[str]) -> str:
-    return "\n".join(["```", f"$ spinfit {' '.join(argv)}", *lines, "```"])
-
-
 def blocks(scheduler: str | None, images: bool) -> dict[str, str]:
     """Every example block of the page, from one run of each command."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -67,36 +64,11 @@ def blocks(scheduler: str | None, images: bool) -> dict[str, str]:
             "again": quoted(SWEEP, again)}
 
 
-def rewritten(text: str, new: dict[str, str]) -> str:
-    """``text`` with each example block replaced by ``new``'s."""
-    def one(m):
-        name = m.group(1)
-        if name not in new:
-            raise SystemExit(f"docs/batch.md has an example {name!r} that the script does not make")
-        return f"<!-- example: {name} -->\n{new[name]}\n<!-- end -->"
-    out, count = re.subn(r"<!-- example: (\w+) -->\n(?:.*?\n)??<!-- end -->", one, text, flags=re.S)
-    if count != len(new):
-        raise SystemExit(f"docs/batch.md has {count} example blocks; the script makes {len(new)}")
-    return out
-
-
 def main(argv=None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     check = "--check" in args
     scheduler = args[args.index("--scheduler") + 1] if "--scheduler" in args else None
-    text = DOC.read_text()
-    new = rewritten(text, blocks(scheduler, images=not check))
-    if not check:
-        DOC.write_text(new)
-        return 0
-    if new == text:
-        return 0
-    for a, b in zip(text.splitlines(), new.splitlines()):
-        if a != b:
-            print(f"docs/batch.md quotes:\n  {a}\nbut the command prints:\n  {b}", file=sys.stderr)
-            break
-    print("run: python docs/batch_examples.py", file=sys.stderr)
-    return 1
+    return write_or_check(DOC, blocks(scheduler, images=not check), check, "batch_examples.py")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from example_blocks import quoted, write_or_check
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "workflow.md"
 RECORDING = "recordings/long_flight.mcap"
@@ -32,10 +34,6 @@ def run(argv: list[str]) -> str:
     if p.returncode != 0:
         raise SystemExit(f"spinfit {' '.join(argv)} failed: {p.stderr.strip()}")
     return re.sub(r"\d+\.\d ms\)", "... ms)", p.stdout)
-
-
-def quoted(argv: list[str], lines: list[str]) -> str:
-    return "\n".join(["```", f"$ spinfit {' '.join(argv)}", *lines, "```"])
 
 
 def blocks() -> dict[str, str]:
@@ -57,34 +55,9 @@ def blocks() -> dict[str, str]:
     }
 
 
-def rewritten(text: str, new: dict[str, str]) -> str:
-    """``text`` with each example block replaced by ``new``'s."""
-    def one(m):
-        name = m.group(1)
-        if name not in new:
-            raise SystemExit(f"docs/workflow.md has an example {name!r} that the script does not make")
-        return f"<!-- example: {name} -->\n{new[name]}\n<!-- end -->"
-    out, count = re.subn(r"<!-- example: (\w+) -->\n(?:.*?\n)??<!-- end -->", one, text, flags=re.S)
-    if count != len(new):
-        raise SystemExit(f"docs/workflow.md has {count} example blocks; the script makes {len(new)}")
-    return out
-
-
 def main(argv=None) -> int:
     check = "--check" in (argv if argv is not None else sys.argv[1:])
-    text = DOC.read_text()
-    new = rewritten(text, blocks())
-    if not check:
-        DOC.write_text(new)
-        return 0
-    if new == text:
-        return 0
-    for a, b in zip(text.splitlines(), new.splitlines()):
-        if a != b:
-            print(f"docs/workflow.md quotes:\n  {a}\nbut the command prints:\n  {b}", file=sys.stderr)
-            break
-    print("run: python docs/workflow_examples.py", file=sys.stderr)
-    return 1
+    return write_or_check(DOC, blocks(), check, "workflow_examples.py")
 
 
 if __name__ == "__main__":
