@@ -14,7 +14,7 @@ from typing import Mapping
 
 from estimator.data import Vehicle
 from estimator.errors import SpinfitError
-from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS
+from estimator.fitting.filter_error import METHODS, PROCESS_NOISE_KINDS, unknown_kinds
 
 from .serial_source import DEFAULT_BAUD
 from .worker import ESTIMATORS, MIN_SAMPLES
@@ -138,10 +138,11 @@ class Settings:
             raise SettingsError(f"estimator {self.estimator!r}: expected one of {', '.join((AUTO,) + ESTIMATORS)}")
         if self.method not in METHODS:
             raise SettingsError(f"method {self.method!r}: expected one of {', '.join(METHODS)}")
-        unknown = sorted(set(self.process_noise) - set(PROCESS_NOISE_KINDS))
-        if unknown or not self.process_noise:
-            raise SettingsError(f"process noise {', '.join(unknown) or '(none)'}: expected some of "
-                                f"{', '.join(PROCESS_NOISE_KINDS)}")
+        if not self.process_noise:
+            raise SettingsError(f"process noise (none): expected some of {', '.join(PROCESS_NOISE_KINDS)}")
+        why = unknown_kinds(self.process_noise)
+        if why:
+            raise SettingsError(why)
         if self.method == "filter-error" and self.estimator == "recursive":
             raise SettingsError("--estimator recursive updates output-error fits: with --method filter-error every "
                                 "window is fitted exactly (--estimator windows or auto)")

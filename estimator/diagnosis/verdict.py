@@ -388,8 +388,9 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     """
     if method not in METHODS:
         raise DataError(f"method {method!r}: expected one of {', '.join(METHODS)}")
-    if method == "filter-error" and applies(model, data):
-        raise DataError(applies(model, data))
+    why = applies(model, data) if method == "filter-error" else None
+    if why:
+        raise DataError(why)
     result = result or fit(model, data, params)
     floor = noise_floor(data.y)
     analysis = analyse(model, result.parameters, data, result.prediction, floor=floor)

@@ -59,6 +59,17 @@ assert PROCESS_NOISE_NAMES == NOISE_NAMES[:3]
 PROCESS_NOISE_KINDS = ("gusts", "moment")
 """The kinds of process noise: ``gusts`` (``gust_variance``, ``gust_tau``) and ``moment`` (``q_moment``)."""
 
+
+
+def unknown_kinds(kinds) -> str | None:
+    """Why ``kinds`` is not a choice among :data:`PROCESS_NOISE_KINDS` (None where it is): the
+    one message of every caller that takes kinds of process noise."""
+    unknown = sorted(set(kinds) - set(PROCESS_NOISE_KINDS))
+    if unknown:
+        return f"process noise {', '.join(unknown)}: expected some of {', '.join(PROCESS_NOISE_KINDS)}"
+    return None
+
+
 METHODS = ("output-error", "filter-error")
 """The estimation methods a fit can take."""
 
@@ -189,9 +200,9 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     P = len(names)
     h = float(np.median(np.diff(data.t)))
     floor = channel_sigmas(data.y)
-    unknown = set(process_noise) - set(PROCESS_NOISE_KINDS)
-    if unknown:
-        raise FitError(f"process noise {', '.join(sorted(unknown))}: expected some of {', '.join(PROCESS_NOISE_KINDS)}")
+    why = unknown_kinds(process_noise)
+    if why:
+        raise FitError(why)
     noise = _start_noise(model, pset, data, pset.vector(), floor, tuple(process_noise))
     # the working coordinates: the gusts' correlation time and the measurement variances by their
     # logarithms (positive, of any scale); the variance and the intensity as they are, at least 0

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..data import FlightData
 from ..errors import DataError, SpinfitError
-from ..fitting.filter_error import METHODS, PROCESS_NOISE_KINDS, fit_filter_error
+from ..fitting.filter_error import METHODS, PROCESS_NOISE_KINDS, fit_filter_error, unknown_kinds
 from ..fitting.noise import noise_floor
 from ..fitting.output_error import fit, refit
 from ..fitting.result import FitResult, misfit
@@ -202,9 +202,9 @@ class WindowFitter:
                             "method every window is fitted exactly (estimator windows)")
         if method == "filter-error" and weights is not None:
             raise DataError("the filter-error method estimates the measurement noise: it takes no explicit weights")
-        unknown = sorted(set(process_noise) - set(PROCESS_NOISE_KINDS))
-        if unknown:
-            raise DataError(f"process noise {', '.join(unknown)}: expected some of {', '.join(PROCESS_NOISE_KINDS)}")
+        why = unknown_kinds(process_noise)
+        if why:
+            raise DataError(why)
         self.method = method
         self.process_noise = tuple(process_noise)
         self.weights = weights
