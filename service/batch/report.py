@@ -19,6 +19,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from ..result_model import finite
 from .rows import parameter_names
 from .schemes import aerodynamic
 from .store import identity_of, read_results
@@ -82,17 +83,6 @@ def sweep_groups(rows: list[dict], swept: list[str], names: list[str]) -> list[d
             c["rms_over_bound"] = c["rms_error"] / c["bound"] if c["bound"] > 0 else math.nan
         out.append(entry)
     return out
-
-
-def finite(obj):
-    """``obj`` with every non-finite float as None (JSON has no NaN)."""
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _cell(v, fmt=".3g") -> str:
