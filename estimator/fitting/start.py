@@ -282,8 +282,10 @@ def dominant_frequency(data: FlightData) -> float | None:
 
 
 def nonrolling_frequency(data: FlightData) -> float | None:
-    """The measured weathercock frequency (Hz): the strongest oscillation of ``q + i r`` in
-    non-rolling axes inside :func:`body_mode_band` (:func:`dominant_frequency`), unsigned."""
+    """The weathercock frequency read from the spectrum (Hz): the strongest oscillation of
+    ``q + i r`` in non-rolling axes inside :func:`body_mode_band` (:func:`dominant_frequency`),
+    unsigned.  The fits' frequency start; the history's measured frequency fits the epicycle
+    from it (:func:`estimator.windows.epicycle.epicycle`)."""
     f = _nonrolling_peak(data)
     return None if f is None else abs(f)
 

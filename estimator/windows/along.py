@@ -23,10 +23,10 @@ from ..data import FlightData
 from ..errors import DataError, SpinfitError
 from ..fitting.filter_error import PROCESS_NOISE_KINDS
 from ..fitting.result import FitResult
-from ..fitting.start import nonrolling_frequency
 from ..model.model import Model
 from ..model.parameters import ParameterSet
 from ..model.rigid_body import STATE_NAMES
+from .epicycle import measured_frequency
 from .policy import WindowFitter, sliding_windows
 
 FREQUENCY_MISMATCH = 0.15
@@ -200,7 +200,7 @@ def summarise(result: FitResult, data: FlightData, start_kind: str = "cold", sec
     deriv = derivatives(result, data)
     Ma = deriv.get("M_alpha", (None, None))[0]
     f_alpha = math.sqrt(-Ma) / (2 * math.pi) if Ma is not None and Ma < 0 else None
-    f_meas = nonrolling_frequency(data)
+    f_meas = measured_frequency(data)
     faults = [w for w in result.warnings if not w.startswith(CAVEATS)]
     notes = [w for w in result.warnings if w.startswith(CAVEATS)]
     if not result.converged:
@@ -210,9 +210,57 @@ def summarise(result: FitResult, data: FlightData, start_kind: str = "cold", sec
                          f_alpha, f_meas, result.converged, tuple(faults), tuple(notes), start_kind, seconds)
 
 
+def lengthened(data: FlightData, w: FlightData, cycles: float) -> FlightData:
+    """The window ``w`` of ``data``, lengthened to hold ``cycles`` cycles of the frequency measured
+    in it: centred where ``w`` is, moved inside ``data`` where it would run past an end, never
+    shorter than ``w``.  The frequency is measured again in the lengthened window and the length
+    set once more from it (a swing of one cycle reads its frequency roughly).  A window with no
+    measured frequency, or long enough, is ``w``."""
+    span = float(w.t[-1] - w.t[0])
+    middle = 0.5 * float(w.t[0] + w.t[-1])
+    first, last = float(data.t[0]), float(data.t[-1])
+    here = tuple(int(v) for v in np.searchsorted(data.t, (w.t[0], w.t[-1])))
+    here = (here[0], here[1] + 1)
+    out = w
+    for _ in range(2):
+        f = measured_frequency(out)
+        if f is None or f <= 0:
+            return out
+        length = min(max(span, cycles / f), last - first)
+        a = min(max(middle - 0.5 * length, first), last - length)
+        there = (int(np.searchsorted(data.t, a - 1e-9, side="left")),
+                 int(np.searchsorted(data.t, a + length + 1e-9, side="right")))
+        if length <= span or there == here:
+            return out
+        here, out = there, data.samples(*there)
+    return out
+
+
+def coast_windows(data: FlightData, window: float, step: float, cycles: float | None = None):
+    """The windows :func:`history` fits: :func:`~estimator.windows.sliding_windows`, each
+    :func:`lengthened` to hold ``cycles`` cycles where given.
+
+    Parameters
+    ----------
+    data : FlightData
+    window, step : float
+        The grid's window length and spacing (s).
+    cycles : float, optional
+        The fewest cycles of the measured oscillation a window holds.
+
+    Yields
+    ------
+    FlightData
+    """
+    if cycles is not None and not cycles > 0:
+        raise DataError(f"cycles {cycles} must be positive")
+    for w in sliding_windows(data, window, step):
+        yield w if cycles is None else lengthened(data, w, cycles)
+
+
 def history(model: Model, template: ParameterSet, data: FlightData, window: float, step: float, *,
             part: tuple[int, int] | None = None, method: str = "output-error",
-            process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS) -> list[HistoryWindow]:
+            process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS, cycles: float | None = None) -> list[HistoryWindow]:
     """Fit every window of ``data``, each from the one before.
 
     Parameters
@@ -230,6 +278,9 @@ def history(model: Model, template: ParameterSet, data: FlightData, window: floa
         The estimation method of every window (:class:`~estimator.windows.policy.WindowFitter`).
     process_noise : tuple of str
         With ``"filter-error"``: the kinds of process noise estimated (both by default).
+    cycles : float, optional
+        Lengthen each window to hold this many cycles of the oscillation measured in it
+        (:func:`coast_windows`); default: every window ``window`` long.
 
     Returns
     -------
@@ -250,19 +301,22 @@ def history(model: Model, template: ParameterSet, data: FlightData, window: floa
     >>> abs(w.f_alpha_hz / w.f_measured_hz - 1) < 0.05, round(w.mach, 2)
     (True, 1.79)
     """
+    if cycles is not None and not cycles > 0:
+        raise DataError(f"cycles {cycles} must be positive")
     grid = list(sliding_windows(data, window, step))
     a, b = part if part is not None else (0, len(grid))
     fitter = WindowFitter(method=method, process_noise=process_noise)
     out = []
     for w in grid[a:b]:
         t0 = time.perf_counter()
+        w = w if cycles is None else lengthened(data, w, cycles)
         try:
             fitted = fitter.fit(model, template, w)
         except (SpinfitError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             fitter = WindowFitter(method=method, process_noise=process_noise)      # the next window starts afresh
             V, qbar = float(np.mean(w.V)), float(np.mean(w.qbar))
             out.append(HistoryWindow(float(w.t[0]), float(w.t[-1]), float("nan"), qbar, V, float(np.mean(w.p)),
-                                     {}, {}, None, nonrolling_frequency(w), False,
+                                     {}, {}, None, measured_frequency(w), False,
                                      (f"not fitted: {type(exc).__name__}: {exc}",), (), "cold",
                                      time.perf_counter() - t0))
             continue
@@ -275,5 +329,5 @@ def windows_in(data: FlightData, window: float, step: float) -> int:
     return sum(1 for _ in sliding_windows(data, window, step))
 
 
-__all__ = ["HistoryWindow", "history", "summarise", "plausibility", "derivatives", "windows_in",
+__all__ = ["HistoryWindow", "history", "coast_windows", "lengthened", "summarise", "plausibility", "derivatives", "windows_in",
            "FREQUENCY_MISMATCH"]

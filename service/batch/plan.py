@@ -15,7 +15,8 @@ from .tasks import FlightTask, ModelOptions, RecordingTask
 
 
 def recording_tasks(paths, kind: str, options: ModelOptions, run: str, *, send: bool = False,
-                    window: float | None = None, step: float | None = None, auto: bool = False,
+                    window: float | None = None, step: float | None = None, cycles: float | None = None,
+                    auto: bool = False,
                     max_steps: int = 6, max_refits: int | None = None) -> list[RecordingTask]:
     """One task per recording (a path given twice is one task)."""
     out, seen = [], set()
@@ -32,7 +33,7 @@ def recording_tasks(paths, kind: str, options: ModelOptions, run: str, *, send: 
             except OSError as exc:
                 unreadable = f"cannot read {path} here to send it: {exc.strerror or exc}"
         out.append(RecordingTask(key, path, kind, options, run, content=content, window=window, step=step,
-                                 auto=auto, max_steps=max_steps, max_refits=max_refits, unreadable=unreadable))
+                                 cycles=cycles, auto=auto, max_steps=max_steps, max_refits=max_refits, unreadable=unreadable))
     return out
 
 

@@ -13,10 +13,10 @@ import os
 import time
 from dataclasses import dataclass, field
 
-from estimator import FlightData, Scenario, Vehicle, WindowFitter, auto, diagnose, fit, sliding_windows
+from estimator import FlightData, Scenario, Vehicle, WindowFitter, auto, diagnose, fit
 from estimator.errors import DataError, SpinfitError
 from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
-from estimator.windows.along import summarise
+from estimator.windows.along import coast_windows, summarise
 from replay import read_recording
 
 from ..options import setup
@@ -69,6 +69,9 @@ class RecordingTask:
         reads ``key``.
     window, step : float or None
         The history's windows (s).
+    cycles : float or None
+        The fewest cycles of the measured oscillation a history window holds
+        (:func:`estimator.windows.along.coast_windows`).
     auto : bool
         Diagnose with ``--auto`` (add effects until the model is adequate).
     max_steps, max_refits : int or None
@@ -85,6 +88,7 @@ class RecordingTask:
     content: bytes | None = field(default=None, repr=False)
     window: float | None = None
     step: float | None = None
+    cycles: float | None = None
     auto: bool = False
     max_steps: int = 6
     max_refits: int | None = None
@@ -132,7 +136,7 @@ class RecordingTask:
         here with each window's fit at hand for the channels' RMS, which a ``HistoryWindow`` lacks)."""
         method = self.options.method
         fitter = WindowFitter(method=method, process_noise=self.options.process_noise)
-        grid = list(sliding_windows(data, self.window, self.step))
+        grid = list(coast_windows(data, self.window, self.step, self.cycles))
         if not grid:
             raise DataError(f"no window of {self.window:g} s fits in {data.t[0]:.3f} - {data.t[-1]:.3f} s")
         out = []

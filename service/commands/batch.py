@@ -69,6 +69,8 @@ def add_arguments(p):
     add_recordings(h)
     h.add_argument("--window", type=float, required=True, metavar="S", help="window length (s)")
     h.add_argument("--step", type=float, required=True, metavar="S", help="spacing of the windows (s)")
+    h.add_argument("--cycles", type=float, metavar="N",
+                   help="lengthen each window to hold at least N cycles of the oscillation measured in it")
     add_method_argument(h)
 
     s = sub.add_parser("simulate", help="a sweep of simulated flights, each fitted and compared with its truth",
@@ -148,7 +150,9 @@ def run(args) -> int:
         if kind == "history":
             if not (args.window > 0 and args.step > 0):
                 raise ParameterError(f"--window {args.window} and --step {args.step} must be positive")
-            more = {"window": args.window, "step": args.step}
+            if args.cycles is not None and not args.cycles > 0:
+                raise ParameterError(f"--cycles {args.cycles:g} must be positive")
+            more = {"window": args.window, "step": args.step, "cycles": args.cycles}
         elif kind == "diagnose":
             if args.max_steps < 1:
                 raise ParameterError("--max-steps must be at least 1")

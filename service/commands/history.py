@@ -24,6 +24,9 @@ def add_arguments(p):
     add_method_argument(p)
     p.add_argument("--window", type=float, required=True, metavar="S", help="window length (s)")
     p.add_argument("--step", type=float, required=True, metavar="S", help="spacing of the windows (s)")
+    p.add_argument("--cycles", type=float, metavar="N",
+                   help="lengthen each window to hold at least N cycles of the oscillation measured in it "
+                        "(centred on its place in the grid; for a coast whose frequency falls, e.g. 2)")
     p.add_argument("--csv", metavar="OUT.csv", help="write one row per window")
     p.add_argument("--plot", metavar="OUT.png", help="the coefficients against Mach and the frequencies against time")
     p.add_argument("--rrd", metavar="OUT.rrd", help="the same in Rerun")
@@ -33,24 +36,27 @@ def add_arguments(p):
 
 
 def _part(job):
-    model, params, data, window, step, part, method, kinds = job
+    model, params, data, window, step, part, method, kinds, cycles = job
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return history(model, params, data, window, step, part=part, method=method, process_noise=kinds)
+    return history(model, params, data, window, step, part=part, method=method, process_noise=kinds, cycles=cycles)
 
 
 def run_history(model, params, data, window, step, workers: int, method: str = "output-error",
-                process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS):
+                process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS, cycles: float | None = None):
     """The windows, shared among ``workers`` processes in contiguous stretches."""
     if not (window > 0 and step > 0):
         raise DataError(f"--window {window} and --step {step} must be positive")
+    if cycles is not None and not cycles > 0:
+        raise DataError(f"--cycles {cycles:g} must be positive")
     n = windows_in(data, window, step)
     if n == 0:
         raise DataError(f"no window of {window} s fits in {data.t[0]:.3f} - {data.t[-1]:.3f} s")
     k = max(1, min(workers, n // 4 or 1))        # a stretch holds at least 4 windows
     if k == 1:
-        return history(model, params, data, window, step, method=method, process_noise=process_noise)
+        return history(model, params, data, window, step, method=method, process_noise=process_noise, cycles=cycles)
     edges = [round(i * n / k) for i in range(k + 1)]
-    jobs = [(model, params, data, window, step, (edges[i], edges[i + 1]), method, process_noise) for i in range(k)]
+    jobs = [(model, params, data, window, step, (edges[i], edges[i + 1]), method, process_noise, cycles)
+            for i in range(k)]
     with ProcessPoolExecutor(max_workers=k) as pool:
         return [w for part in pool.map(_part, jobs) for w in part]
 
@@ -142,12 +148,13 @@ def run(args) -> int:
     rec, s, data = load(args)
     t0 = time.perf_counter()
     windows = run_history(s.model, s.params, data, args.window, args.step, args.workers, args.method,
-                          args.process_noise)
+                          args.process_noise, args.cycles)
     wall = time.perf_counter() - t0
     if args.csv:
         write_csv(windows, args.csv)
     if args.plot:
-        write_plot(windows, args.plot, f"{os.path.basename(args.recording)}: {s.model}, {args.window:g} s windows")
+        write_plot(windows, args.plot, f"{os.path.basename(args.recording)}: {s.model}, {args.window:g} s windows"
+                   + (f" (at least {args.cycles:g} cycles)" if args.cycles else ""))
     if args.rrd:
         from ..history_rerun import write_history
         write_history(windows, args.rrd)

@@ -183,14 +183,15 @@ def test_a_batch_history_is_the_history_of_each_recording(scheduler, tmp_path):
     rec = str(bundled("long_flight.mcap"))
     out = tmp_path / "history.parquet"
     opts = ["--effects", "trim,gyro_dynamics,accel_dynamics", "--fix", "accel_wn=400,accel_zeta=0.7", "--end", "1.5"]
-    assert main(["batch", "history", rec, *opts, "--window", "0.5", "--step", "0.5", "-o", str(out),
-                 "--scheduler", scheduler]) == 0
+    assert main(["batch", "history", rec, *opts, "--window", "0.5", "--step", "0.5", "--cycles", "5",
+                 "-o", str(out), "--scheduler", scheduler]) == 0
     rows = sorted(rows_of(out), key=lambda r: r["start"])
     model = Model(["trim", "gyro_dynamics", "accel_dynamics"])
     s = setup("trim,gyro_dynamics,accel_dynamics", ["accel_wn=400,accel_zeta=0.7"], None, None,
               read_recording(rec).instruments())
-    windows = history(model, s.params, read_recording(rec).flight_data(end=1.5), 0.5, 0.5)
+    windows = history(model, s.params, read_recording(rec).flight_data(end=1.5), 0.5, 0.5, cycles=5)
     assert [r["start"] for r in rows] == [w.start for w in windows]
+    assert [r["end"] for r in rows] == [w.end for w in windows] and windows[1].end - windows[1].start > 0.55
     for r, w in zip(rows, windows):
         assert r["start_kind"] == w.start_kind and r["warnings"] == "; ".join(w.warnings)
         for name, (value, sigma, _) in w.parameters.items():

@@ -72,3 +72,20 @@ def test_physically_wrong_aerodynamics_warn_and_right_ones_do_not():
     unstable = replace(good, parameters=good.parameters.with_values({"Cma": 2.0}))
     assert any("not statically stable" in w for w in plausibility(unstable, None, 7.0))
     assert np.isfinite(good.value("Cma"))
+
+
+def test_cycles_lengthen_the_windows_and_a_bad_count_is_one_line(capsys):
+    rec = str(bundled("long_flight.mcap"))
+    assert main(["history", rec, *ARGS, "--cycles", "5", "--json", "--workers", "1"]) == 0
+    windows = json.loads(capsys.readouterr().out)["windows"]
+    assert len(windows) == 4
+    for k, w in enumerate(windows):                  # 0.5 s holds about 3.5 cycles of 7 Hz: lengthened to 5
+        span = w["end"] - w["start"]
+        assert span > 0.55 and span * w["f_measured_hz"] > 4.9, w
+        assert 0.0 <= w["start"] and w["end"] <= 2.0                  # inside the data
+        if k in (1, 2):                                                # centred where the grid put it
+            assert abs(0.5 * (w["start"] + w["end"]) - (0.5 * k + 0.25)) < 0.01
+        assert abs(w["f_alpha_hz"] / w["f_measured_hz"] - 1) < 0.05
+    assert main(["history", rec, *ARGS, "--cycles", "0"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--cycles 0 must be positive" in err[0]

@@ -22,7 +22,7 @@ VEHICLES = {   # assumed constants (docs/vehicle-file.md)
     "irec": {"mass": 30.0, "inertia_lateral": 30.0, "inertia_roll": 0.17, "diameter": 0.157, "ref_area": 0.019359279329255},
     "psas": {"mass": 27.0, "inertia_lateral": 24.0, "inertia_roll": 0.12, "diameter": 0.14, "ref_area": 0.015393804002589986},
 }
-HISTORY = ["--window", "2", "--step", "2", "--effects", "gyro_bias,accel_bias", "--fix", "Cmq=-1000", "--json"]
+HISTORY = ["--window", "2", "--step", "2", "--cycles", "2", "--effects", "gyro_bias,accel_bias", "--fix", "Cmq=-1000", "--json"]
 
 pytestmark = pytest.mark.slow
 
@@ -44,14 +44,17 @@ def imported(tmp_path, name, capsys):
 
 
 def check_history(windows):
+    """Issue 20's test: ``f_alpha`` within 5 % of the measured frequency in at least 80 % of the
+    coast windows, and the static moment stable in every window without a warning."""
     agree = [w for w in windows if w["f_alpha_hz"] and w["f_measured_hz"]
-             and abs(w["f_alpha_hz"] / w["f_measured_hz"] - 1) <= FREQUENCY_MISMATCH]
+             and abs(w["f_alpha_hz"] / w["f_measured_hz"] - 1) <= 0.05]
     clean = [w for w in windows if not w["warnings"]]
     assert all(w["parameters"] for w in windows)                         # every window fitted
-    measured = [w for w in windows if w["f_measured_hz"]]
-    assert len(measured) >= 0.9 * len(windows)
-    assert len(agree) >= 0.75 * len(measured), [(w["start"], w["f_alpha_hz"], w["f_measured_hz"]) for w in windows]
+    assert len(agree) >= 0.8 * len(windows), [(w["start"], w["f_alpha_hz"], w["f_measured_hz"]) for w in windows]
     assert clean and all(w["parameters"]["Cma"]["value"] < 0 for w in clean)
+    mismatched = [w for w in windows if w["f_alpha_hz"] and w["f_measured_hz"]
+                  and abs(w["f_alpha_hz"] / w["f_measured_hz"] - 1) > FREQUENCY_MISMATCH]
+    assert all(any("f_alpha" in x for x in w["warnings"]) for w in mismatched)
     return agree, clean
 
 
