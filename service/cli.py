@@ -51,7 +51,8 @@ def main(argv=None) -> int:
             from estimator.fitting.filter_error import PROCESS_NOISE_KINDS
             args.process_noise = PROCESS_NOISE_KINDS
         elif "filter-error" not in str(getattr(args, "method", "")):
-            parser.error("--process-noise needs --method filter-error (output error has no process noise)")
+            parser.exit(2, f"spinfit {args.command}: error: --process-noise needs --method filter-error "
+                           "(output error has no process noise)\n")
     try:
         return int(args._run(args) or 0)
     except SpinfitError as exc:

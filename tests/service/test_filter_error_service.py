@@ -138,4 +138,4 @@ def test_process_noise_without_filter_error_is_refused_not_ignored(turbulent, co
         main([command[0], str(path), *command[1:], *MODEL, "--process-noise", "gusts"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.count("\n") == 1
-    assert "--process-noise needs --method filter-error" in err
+    assert err.startswith(f"spinfit {command[0]}: error: --process-noise needs --method filter-error")
