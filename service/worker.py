@@ -538,6 +538,12 @@ class WindowWorker:
                    and (after is None or r.index > after)]
         return out[:limit] if limit else out
 
+    def first_held(self) -> int:
+        """The index of the oldest result still held: the worker keeps the newest ``history`` of
+        them, so the results before this one are gone (the number fitted, when none is held)."""
+        with self._cond:
+            return self._results[0].index if self._results else self._counts["fitted"]
+
     def recent(self) -> list[WindowResult]:
         """The newest results with their fit and data (for diagnosis), oldest first."""
         with self._cond:

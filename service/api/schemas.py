@@ -106,6 +106,10 @@ class CoefficientHistory(BaseModel):
     next_after: int = Field(description="the after of the next page: the index of the last result on this "
                                         "one (or the after asked for when the page is empty; -1 before any)")
     more: bool = Field(False, description="more results match already: ask for the next page at once")
+    first_held: int = Field(0, description="the index of the oldest result the service still holds (it keeps the "
+                                           "newest --history results; the older ones are gone)")
+    missed: int | None = Field(0, description="results after the after asked for (or from the first, without after) "
+                                              "that the service no longer holds; null when asked by since alone")
     windows: list[WindowResultModel]
 
 

@@ -62,7 +62,8 @@ def test_read_endpoints(client):
     page = get(client, "/coefficients", params={"since": 0.6, "limit": 1, "after": 1}).json()
     assert [w["index"] for w in page["windows"]] == [2] and not page["more"]
     assert get(client, "/coefficients", params={"since": 99}).json() == {
-        "since": 99.0, "after": None, "count": 0, "next_after": -1, "more": False, "windows": []}
+        "since": 99.0, "after": None, "count": 0, "next_after": -1, "more": False, "first_held": 0, "missed": None,
+        "windows": []}
     model = get(client, "/model").json()
     assert model["effects"] == ["trim"] and set(model["available_effects"]) == set(catalog.names())
     assert {"name": "Cnb", "tied": "-Cma"}.items() <= next(p for p in model["parameters"] if p["name"] == "Cnb").items()

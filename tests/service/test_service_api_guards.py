@@ -170,6 +170,23 @@ def test_the_history_pages_forwards_with_a_cursor(client):
     assert last["count"] == 0 and last["next_after"] == after and not last["more"]
 
 
+def test_a_history_page_says_what_the_service_no_longer_holds(tmp_path):
+    path = tmp_path / "flight.mcap"
+    write_flight(path, duration=1.0, noise=NOISE, seed=3)
+    with serving(Settings(replay=str(path), speed=0, effects=("trim",), window=0.2, step=0.1, history=3)) as c:
+        windows_done(c, 9)                                                   # 0.2 s windows every 0.1 s of 1 s
+        everything = get(c, "/coefficients").json()
+        fitted = get(c, "/ingest").json()["windows"]["fitted"]
+        assert fitted == 9 and everything["count"] == 3                      # the newest 3 held
+        assert everything["first_held"] == fitted - 3 and everything["missed"] == fitted - 3
+        assert [w["index"] for w in everything["windows"]] == list(range(fitted - 3, fitted))
+        page = get(c, "/coefficients", params={"after": 0}).json()            # a client that saw index 0 only
+        assert page["missed"] == fitted - 4 and page["windows"][0]["index"] == fitted - 3
+        page = get(c, "/coefficients", params={"after": fitted - 3}).json()   # one that kept up
+        assert page["missed"] == 0 and page["count"] == 2
+        assert get(c, "/coefficients", params={"since": 0.0}).json()["missed"] is None
+
+
 class Records(logging.Handler):
     def __init__(self):
         super().__init__(logging.DEBUG)
