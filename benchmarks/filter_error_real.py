@@ -10,10 +10,11 @@ the windows without a warning, those of them with ``Cmq < 0``, and the median re
 ``Cma`` over the scatter of ``Cma`` between neighbouring windows (successive differences over
 ``sqrt 2``: the window-to-window scatter at similar Mach number).
 
-``--decimate N`` low-passes each channel (zero phase, 4th-order Butterworth at a fifth of the
-new sampling rate) and keeps every N-th sample first: the vibration band removed.
+``--decimate N`` low-passes each channel at 0.8 of the new Nyquist frequency and keeps every N-th
+sample first (:func:`estimator.decimation.decimated`, what ``spinfit import csv --decimate N``
+does): the noise left nearly white at the new rate.  ``--window S``: windows of S s, S apart.
 
-Run: ``python benchmarks/filter_error_real.py [--flight irec|psas] [--decimate 8]``
+Run: ``python benchmarks/filter_error_real.py [--flight irec|psas] [--decimate 8] [--window 2]``
 (the logs from ``$SPINFIT_REAL_DIR``, by default ``/work/shared/real``; without them it prints
 one line and exits 0).
 """
@@ -34,9 +35,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
-from scipy.signal import butter, sosfiltfilt  # noqa: E402
 
 from estimator import FlightData, Model, history  # noqa: E402
+from estimator.decimation import decimated  # noqa: E402
 from replay import read_recording  # noqa: E402
 from service.cli import main  # noqa: E402
 
@@ -72,16 +73,6 @@ def imported(name: str, folder: Path) -> FlightData:
     return read_recording(out).flight_data(start=a, end=b)
 
 
-def decimated(data: FlightData, every: int) -> FlightData:
-    if every <= 1:
-        return data
-    fs = 1.0 / float(np.median(np.diff(data.t)))
-    sos = butter(4, (fs / every / 5.0) / (0.5 * fs), output="sos")
-    y = sosfiltfilt(sos, data.y, axis=0)
-    i = slice(None, None, every)
-    return FlightData(data.t[i], y[i], data.V[i], data.qbar[i], data.p[i], data.vehicle, data.pdot[i])
-
-
 def summary(windows) -> dict:
     clean = [w for w in windows if not w.warnings]
     cma = np.array([w.parameters["Cma"][0] for w in windows])
@@ -93,20 +84,20 @@ def summary(windows) -> dict:
             "cma_sigma_over_scatter": float(np.nanmedian(sig) / scatter) if scatter > 0 else float("nan")}
 
 
-def run(name: str, every: int) -> None:
+def run(name: str, every: int, window: float = 2.0) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         data = decimated(imported(name, Path(tmp)), every)
     model = Model(["gyro_bias", "accel_bias"])
     template = model.default_parameters()
     rate = 1.0 / float(np.median(np.diff(data.t)))
     print(f"\n{name}: {data.t[0]:.2f} - {data.t[-1]:.2f} s, {data.n} samples ({rate:.0f} Hz"
-          + (f", low-passed and decimated {every}x" if every > 1 else "") + "), 2 s windows, "
+          + (f", low-passed and decimated {every}x" if every > 1 else "") + f"), {window:g} s windows, "
           f"model {model}, Cmq free")
     results = {}
     seconds = {}
     for label, (method, kinds) in VARIANTS.items():
         t0 = time.perf_counter()
-        results[label] = history(model, template, data, 2.0, 2.0, method=method, process_noise=kinds)
+        results[label] = history(model, template, data, window, window, method=method, process_noise=kinds)
         seconds[label] = time.perf_counter() - t0
     print(f"{'start':>6} {'Mach':>5} | " + " | ".join(f"{m + ': Cma, Cmq, converged, warnings':<58}" for m in VARIANTS))
     for ws in zip(*(results[m] for m in VARIANTS)):
@@ -134,10 +125,11 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flight", choices=sorted(FLIGHTS), action="append")
     ap.add_argument("--decimate", type=int, default=1, metavar="N")
+    ap.add_argument("--window", type=float, default=2.0, metavar="S", help="window length and spacing (s)")
     args = ap.parse_args()
     if not REAL.is_dir():
         print(f"the real logs are not here ({REAL}): set SPINFIT_REAL_DIR")
         raise SystemExit(0)
     print(machine())
     for name in args.flight or sorted(FLIGHTS):
-        run(name, args.decimate)
+        run(name, args.decimate, args.window)

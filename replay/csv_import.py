@@ -34,6 +34,8 @@ import numpy as np
 
 from estimator.atmosphere import at_altitude, at_pressure
 from estimator.data import Vehicle
+from estimator.decimation import cutoff
+from estimator.decimation import decimate as decimate_imu
 from estimator.errors import DataError
 
 from .errors import RecordingError
@@ -496,7 +498,7 @@ def find_coast(t: np.ndarray, *, state: np.ndarray | None = None, ax: np.ndarray
 
 def import_csv(files: Sequence, maps: Sequence[FileMap], *, site_elevation: float | None = None,
                start: float | None = None, end: float | None = None, altitude_from: str = "column",
-               check_axes: bool = True) -> Imported:
+               check_axes: bool = True, decimate: int = 1) -> Imported:
     """Read a log (and a second logger's, joined on time) and make the recording's arrays.
 
     Parameters
@@ -516,6 +518,11 @@ def import_csv(files: Sequence, maps: Sequence[FileMap], *, site_elevation: floa
         altitude that drifts).
     check_axes : bool
         Refuse axes that the data show to be left-handed or swapped (:mod:`replay.axis_check`).
+    decimate : int
+        Keep every ``decimate``-th IMU sample, after a zero-phase anti-alias low-pass at 0.8 of
+        the new Nyquist frequency over the whole log (:mod:`estimator.decimation`): a log sampled
+        far faster than the motion brought to a rate the filter-error method can run at, its
+        noise still white there.  1 (the default) writes every sample as logged.
 
     Returns
     -------
@@ -668,9 +675,19 @@ def import_csv(files: Sequence, maps: Sequence[FileMap], *, site_elevation: floa
         raise RecordingError("fewer than two flight-condition samples with a positive speed in the span")
     for tb, (_, check) in zip(tables, series):
         notes += check.lines(tb.path.name, (a, b))
-    inside = (t_imu >= a) & (t_imu <= b)
-    imu = np.column_stack([cols[k] for k in ("q", "r", "ay", "az")])[inside]
-    it = t_imu[inside]
+    imu = np.column_stack([cols[k] for k in ("q", "r", "ay", "az")])
+    t_kept, p_kept = t_imu, p_smooth
+    if decimate != 1:
+        try:
+            t_kept, imu = decimate_imu(t_imu, imu, decimate)
+        except DataError as exc:
+            raise RecordingError(f"--decimate: {exc}") from None
+        p_kept = p_smooth[::int(decimate)]
+        notes.append(f"IMU decimated {int(decimate)}x, low-passed first at "
+                     f"{cutoff(1.0 / imu_check.median, int(decimate)):.3g} Hz (zero phase)")
+    inside = (t_kept >= a) & (t_kept <= b)
+    imu = imu[inside]
+    it = t_kept[inside]
     if it.size < 2:
         raise RecordingError(f"fewer than two IMU samples in {a:.3f} - {b:.3f} s")
     notes.append(f"IMU: {it.size} samples in {a:.3f} - {b:.3f} s (median interval {imu_check.median * 1e3:.3g} ms); "
@@ -678,7 +695,7 @@ def import_csv(files: Sequence, maps: Sequence[FileMap], *, site_elevation: floa
                  f"{min(ROLL_CUTOFF, 0.2 / imu_check.median):.3g} Hz")
 
     from .axis_check import check_axes as axis_test
-    p_imu = p_smooth[inside]
+    p_imu = p_kept[inside]
     axes = axis_test(it, imu, p_imu, np.interp(it, grid, qbar))
     notes += axes.lines()
     if check_axes and axes.wrong:
@@ -686,6 +703,8 @@ def import_csv(files: Sequence, maps: Sequence[FileMap], *, site_elevation: floa
     source = {"importer": "spinfit import csv", "files": ", ".join(Path(f).name for f in files),
               "altitude": f"{air} ({'integral of the speed, scaled at apogee' if altitude_from == 'speed' else 'as logged'})",
               "span": f"{a:.6f} - {b:.6f}", "axes": axes.verdict}
+    if decimate != 1:
+        source["decimate"] = f"{int(decimate)} (anti-alias low-pass at {cutoff(1.0 / imu_check.median, int(decimate)):.4g} Hz)"
     for i, fm in enumerate(maps):
         m, u = fm.spec()
         source[f"map{i + 1 if i else ''}"] = m

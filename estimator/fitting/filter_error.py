@@ -84,6 +84,25 @@ LIKELIHOOD_TOL = 1e-3
 a parameter the data hardly determine (a gust's correlation time where the gusts are faint)
 may otherwise creep along for many steps that change nothing."""
 
+GUST_TAU_SAMPLES = 10.0
+"""Lower bound of the gusts' correlation time ``gust_tau``, in sample intervals (dimensionless, at
+least 1).  A Gauss-Markov gust that decorrelates within a few samples is white at the sampling
+rate; it reaches the accelerometers directly (as the loads it brings), so the likelihood cannot
+tell it from their measurement noise and takes their measurement variances towards zero.  Ten
+samples keep the gusts to the band the vehicle's dynamics shape (at 100 Hz, 0.1 s: 30 m of air at
+300 m/s)."""
+
+MEASUREMENT_FLOOR = 0.5
+"""Lower bound of each channel's measurement-noise sigma, as a fraction of the white-noise floor
+the data's fourth differences measure (:func:`estimator.fitting.noise.noise_floor`;
+dimensionless, in [0, 1)).  The filter's gain on a channel approaches one (``diag K C -> 1``, the
+Maine-Iliff bound) as its measurement variance approaches zero: the filter then follows that
+channel's samples and explains their noise by process noise.  The fourth differences measure the
+noise at the top of the band, where a right model leaves nothing else; the bound admits a
+measurement noise half that, and stops the variance walking to zero where the noise is not quite
+white (an anti-alias filter, vibration) or where white-looking gusts could stand for it.
+0 lets the variances go to zero."""
+
 _STEPS = (1e-2, 1.0, 1e2)
 """Multiples of each kind of process noise's scale tried to start it (and zero)."""
 
@@ -100,6 +119,13 @@ def _scales(data: FlightData, params: ParameterSet, floor: np.ndarray) -> tuple[
     veh = data.vehicle
     m_alpha = float(np.mean(data.qbar)) * veh.ref_area * veh.diameter * abs(params["Cma"].value) / veh.inertia_lateral
     return rates / max(m_alpha, 1e-12), rates / h
+
+
+def gust_tau_floor(data: FlightData) -> float:
+    """The smallest gust correlation time (s) a filter-error fit of ``data`` takes:
+    :data:`GUST_TAU_SAMPLES` sample intervals, and at least the declared bound of ``gust_tau``."""
+    h = float(np.median(np.diff(data.t)))
+    return max(PROCESS_NOISE[1].bounds[0], GUST_TAU_SAMPLES * h)
 
 
 def _trials(u, step, lo, hi):
@@ -120,7 +146,9 @@ def _start_noise(model, pset, data, theta, floor, kinds=PROCESS_NOISE_KINDS) -> 
     is highest along each (those of ``kinds`` only; the others at zero)."""
     r = floor ** 2
     gust, moment = _scales(data, pset, floor)
-    tau0 = PROCESS_NOISE[1].default
+    tau_lo = gust_tau_floor(data)
+    tau0 = max(PROCESS_NOISE[1].default, tau_lo)
+    taus = sorted({max(tau, tau_lo) for tau in _TAUS})
     kept = {}                                           # the transitions per correlation time
 
     def cost(noise: Noise) -> float:
@@ -137,7 +165,7 @@ def _start_noise(model, pset, data, theta, floor, kinds=PROCESS_NOISE_KINDS) -> 
         best_m = min((cost(Noise(0.0, tau0, k * moment, r)), k * moment) for k in (0.0,) + _STEPS)[1]
     if "gusts" not in kinds:
         return Noise(0.0, tau0, best_m, r)
-    best = min((cost(Noise(k * gust, tau, best_m, r)), k * gust, tau) for k in _STEPS for tau in _TAUS)
+    best = min((cost(Noise(k * gust, tau, best_m, r)), k * gust, tau) for k in _STEPS for tau in taus)
     if not best[0] < cost(Noise(0.0, tau0, best_m, r)):
         return Noise(0.0, tau0, best_m, r)
     return Noise(best[1], best[2], best_m, r)
@@ -145,7 +173,8 @@ def _start_noise(model, pset, data, theta, floor, kinds=PROCESS_NOISE_KINDS) -> 
 
 @single_blas_thread
 def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int = MAX_ITERATIONS,
-                     step_tol: float = STEP_TOL, process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS) -> FitResult:
+                     step_tol: float = STEP_TOL, process_noise: tuple[str, ...] = PROCESS_NOISE_KINDS,
+                     measurement_floor: float = MEASUREMENT_FLOOR) -> FitResult:
     """Fit ``start``'s model to ``data`` by the filter-error method, from the output-error fit
     ``start`` (see module docstring; ``estimator.fit(..., method="filter-error")`` makes both).
 
@@ -164,6 +193,9 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     process_noise : tuple of str
         The kinds of process noise estimated (:data:`PROCESS_NOISE_KINDS`); the others are held
         at zero. Fewer kinds leave the data less to explain by noise instead of by the model.
+    measurement_floor : float
+        The smallest measurement-noise sigma of each channel, as a fraction of its noise floor
+        (:data:`MEASUREMENT_FLOOR`); 0 lets the variances go to zero.
 
     Returns
     -------
@@ -212,7 +244,7 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     lo, hi = pset.bounds()
     x = np.concatenate((pset.vector(), noise.vector()))
 
-    tau_lo, tau_hi = max(PROCESS_NOISE[1].bounds[0], h), PROCESS_NOISE[1].bounds[1]
+    tau_lo, tau_hi = gust_tau_floor(data), PROCESS_NOISE[1].bounds[1]
 
     def natural(u):
         x = np.where(logs, np.exp(np.where(logs, u, 0.0)), u)
@@ -221,6 +253,8 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
 
     lo = np.concatenate((lo, [0.0, np.log(tau_lo), 0.0], np.full(4, -INF)))
     hi = np.concatenate((hi, [INF, np.log(tau_hi), INF], np.full(4, INF)))
+    if measurement_floor > 0:
+        lo[P + 3:] = np.log((measurement_floor * floor) ** 2)
     u = np.where(logs, np.log(np.where(logs, x, 1.0)), x)
 
     def evaluate(v, jacobian=True) -> Innovations | None:
@@ -246,13 +280,13 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
         g = d * current.gradient()
         F = current.information() * np.outer(d, d)
         free = ~held
-        for _ in range(u.size):             # the variances at zero stay there while the gradient pushes out
+        for _ in range(u.size):             # what stands at a bound stays there while the step pushes out
             if not free[P] or u[P] <= lo[P] and g[P] > 0:
                 free[P + 1] = False                     # no gusts: their correlation time means nothing
             step = np.zeros(u.size)
             A = F[np.ix_(free, free)]
             step[free] = -information_inverse(A + damping * np.diag(np.diag(A)))[0] @ g[free]
-            out = (u + step < lo) & (u <= lo) & free
+            out = ((u + step < lo) & (u <= lo) | (u + step > hi) & (u >= hi)) & free
             if not out.any():
                 break
             free &= ~out

@@ -35,6 +35,10 @@ def add_arguments(p):
                         "(default: the preset's, else column)")
     c.add_argument("--start", type=float, help="start of the recording (s, log time; default: burnout)")
     c.add_argument("--end", type=float, help="end of the recording (s, log time; default: apogee)")
+    c.add_argument("--decimate", type=int, default=1, metavar="N",
+                   help="keep every N-th IMU sample, low-passed first at 0.8 of the new Nyquist frequency "
+                        "(zero phase): a fast log brought to a rate the filter-error method runs at, its noise "
+                        "still white (default 1: as logged)")
     c.add_argument("--accept-axes", action="store_true",
                    help="write axes the data show to be left-handed or swapped, as they are")
 
@@ -77,7 +81,8 @@ def run(args) -> int:
                              f"({'the preset' if args.preset else '--map and --map2'})")
     vehicle = load_vehicle(args.vehicle) if args.vehicle else None
     out = import_csv(args.files, maps, site_elevation=args.site_elevation, start=args.start, end=args.end,
-                     altitude_from=altitude_from, check_axes=not args.accept_axes)
+                     altitude_from=altitude_from, check_axes=not args.accept_axes,
+                     decimate=args.decimate)
     for line in out.notes:
         print(line, file=sys.stderr)
     if args.preset:
