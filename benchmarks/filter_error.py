@@ -10,7 +10,12 @@ the noise parameters marginalised), the mean reported sigma over the empirical s
 bias over the mean sigma, the seeds with ``Cmq`` of the true sign, and the time of one window
 by each method.
 
-Run: ``python benchmarks/filter_error.py [--seeds 100] [--gust-sigma 0.003] [--gust-tau 0.2]``
+``--decimate N`` fits each flight decimated N times first (:func:`estimator.decimation.decimated`:
+low-passed at 0.8 of the new Nyquist frequency), as ``spinfit import csv --decimate N`` writes a
+fast log; its bound then takes the noise the low-pass passes, ``BAND / N`` of each variance, as
+white.
+
+Run: ``python benchmarks/filter_error.py [--seeds 100] [--gust-sigma 0.003] [--gust-tau 0.2] [--decimate 5]``
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
 
 from estimator import FlightData, FlightHistory, Model, Vehicle, fit, simulate  # noqa: E402
+from estimator.decimation import BAND, decimated  # noqa: E402
 from estimator.fitting.filter_error import fit_filter_error  # noqa: E402
 from estimator.prediction.filter import Noise, innovations  # noqa: E402
 
@@ -37,17 +43,17 @@ COEFFICIENTS = ("Cza", "Cma", "Cmq")
 X0 = [2.0, 6.0, 3.0, -1.0]
 
 
-def run(seeds: int, gust_sigma: float, gust_tau: float, duration: float):
+def run(seeds: int, gust_sigma: float, gust_tau: float, duration: float, every: int = 1):
     t = np.arange(int(round(duration * 1000))) * 1e-3
     model = Model(["gyro_dynamics"])
     ps = model.default_parameters().fixed("gyro_wn", TRUTH["gyro_wn"]).fixed("gyro_zeta", TRUTH["gyro_zeta"])
     rows = {m: [] for m in ("oe", "fe")}
     crb, times, converged = [], {"oe": [], "fe": []}, 0
-    r = np.array([NOISE[c] ** 2 for c in ("q", "r", "ay", "az")])
+    r = np.array([NOISE[c] ** 2 for c in ("q", "r", "ay", "az")]) * (BAND / every if every > 1 else 1.0)
     for seed in range(seeds):
         sim = simulate(VEHICLE, FLIGHT, TRUTH, ["gyro_dynamics"], t, X0, noise=NOISE, seed=seed,
                        turbulence={"gust_sigma": gust_sigma, "gust_tau": gust_tau})
-        data = FlightData(t, sim.y, sim.V, sim.qbar, sim.p, VEHICLE)
+        data = decimated(FlightData(t, sim.y, sim.V, sim.qbar, sim.p, VEHICLE), every)
         a = time.perf_counter()
         oe = fit(model, data, ps)
         b = time.perf_counter()
@@ -92,11 +98,13 @@ def main():
     ap.add_argument("--gust-sigma", type=float, default=0.003, help="rad")
     ap.add_argument("--gust-tau", type=float, default=0.2, help="s")
     ap.add_argument("--duration", type=float, default=0.6, help="s")
+    ap.add_argument("--decimate", type=int, default=1, metavar="N")
     a = ap.parse_args()
     print(f"machine: {machine()}")
-    print(f"turbulent window: {a.duration:g} s at 1 kHz, gusts sigma {a.gust_sigma:g} rad, tau {a.gust_tau:g} s, "
+    print(f"turbulent window: {a.duration:g} s at 1 kHz" + (f", decimated {a.decimate}x" if a.decimate > 1 else "")
+          + f", gusts sigma {a.gust_sigma:g} rad, tau {a.gust_tau:g} s, "
           f"{a.seeds} seeds")
-    rows, crb, times, converged = run(a.seeds, a.gust_sigma, a.gust_tau, a.duration)
+    rows, crb, times, converged = run(a.seeds, a.gust_sigma, a.gust_tau, a.duration, a.decimate)
     print(f"filter-error fits converged: {converged} of {a.seeds}")
     for m, title in (("fe", "filter error"), ("oe", "output error")):
         out, sign = table(rows[m], crb, a.seeds)

@@ -210,3 +210,31 @@ def test_list_presets_shows_each_mapping(capsys):
     assert "altos:" in out and "psas-adis16405:" in out
     assert "--map t=time,q=gyro_pitch,r=-gyro_yaw,p=gyro_roll,ay=-accel_y" in out
     assert "--map2 t=MET,V=Vel,h_agl=pAlt --units2 t=s,V=ft/s,h_agl=ft" in out
+
+
+def test_decimate_writes_every_nth_sample_low_passed_near_the_new_nyquist(tmp_path, capsys):
+    """A 1 kHz log with a 150 Hz vibration on the gyros, decimated 5x to 200 Hz (cut at 80 Hz): the
+    recording holds the motion at 200 Hz, the vibration gone and the noise cut to the band kept;
+    a factor below 1 is refused in one line."""
+    sim, hist, knots, h = flight(rate=1000.0)
+    rows = imu_rows(sim)
+    vib = 0.2 * np.sin(2 * np.pi * 150.0 * sim.t)
+    V = np.interp(sim.t, knots, hist.V)
+    alt = np.interp(sim.t, knots, h)
+    rows = [r[:1] + [r[1] + float(vib[k])] + r[2:] + [float(V[k]), float(alt[k])] for k, r in enumerate(rows)]
+    path = write_csv(tmp_path / "log.csv", ["t", "gy", "gz", "gx", "ay", "az", "v", "h"], rows)
+    argv = ["import", "csv", str(path), "--map", "t=t,q=gy,r=gz,p=gx,ay=ay,az=az,V=v,h=h", "--start", "0.5",
+            "--end", "2.5", "--accept-axes", "-o", str(tmp_path / "d.mcap")]
+    assert main(argv + ["--decimate", "5"]) == 0
+    assert "IMU decimated 5x, low-passed first at 80 Hz" in capsys.readouterr().err
+    rec = read_recording(tmp_path / "d.mcap")
+    assert rec.metadata["source"]["decimate"].startswith("5 (anti-alias low-pass at 80 Hz)")
+    data = rec.flight_data(vehicle=ROCKET)
+    assert np.allclose(np.diff(data.t), 5e-3, atol=1e-9) and data.t[0] == pytest.approx(0.5)
+    clean = simulate(ROCKET, hist, ROCKET_TRUTH, [], sim.t, X0)             # the same coast without noise
+    err = data.y - clean.y[np.round(data.t * 1000.0).astype(int)]
+    # the vibration (0.2 rad/s, 1.9 times the cut) is gone; the noise left is the band's share of it
+    assert np.all(np.abs(err[:, :2].std(axis=0) / (0.005 * np.sqrt(0.8 / 5)) - 1) < 0.15)
+    assert main(argv + ["--decimate", "0"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "decimation factor 0" in err[0], err
