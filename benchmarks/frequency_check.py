@@ -3,6 +3,11 @@ tests run it, with fixed 2 s windows and with ``--cycles 2``; for each, how many
 the fitted ``f_alpha`` within 5 % (and 15 %) of the frequency measured in the rates, how many
 windows stand without a warning, and the history's wall time.
 
+Then the envelope: in each 2 s window the stronger arm of the epicycle fitted to the rates
+(:func:`estimator.windows.epicycle.epicycle`), against what an undamped vehicle's would be as the
+dynamic pressure falls (the rate amplitude of a slowly varying oscillator goes as ``qbar^(1/4)``):
+an envelope that does not fall below that is driven, not damped.
+
 Run: ``python benchmarks/frequency_check.py [--flight irec|psas] [--workers N]``
 (the logs from ``$SPINFIT_REAL_DIR``, by default ``/work/shared/real``; without them it prints
 one line and exits 0).
@@ -24,6 +29,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 
+import numpy as np  # noqa: E402
+
+from estimator.windows.epicycle import epicycle  # noqa: E402
+from replay import read_recording  # noqa: E402
 from service.cli import main  # noqa: E402
 
 REAL = Path(os.environ.get("SPINFIT_REAL_DIR", "/work/shared/real"))
@@ -74,6 +83,25 @@ def run(name: str, workers: int) -> None:
                   f"{wall:.1f} s wall on {workers} worker(s)")
             print("    |f_alpha / f_measured - 1| sorted: " + ", ".join(f"{x:.3f}" for x in off))
             print("    windows (s): " + ", ".join(f"{w['start']:.2f}-{w['end']:.2f}" for w in windows))
+        envelope(read_recording(rec), f["span"])
+
+
+def envelope(rec, span) -> None:
+    args = dict(zip(span[::2], span[1::2]))
+    data = rec.flight_data()
+    a = float(args.get("--start", data.t[0]))
+    b = float(args.get("--end", data.t[-1]))
+    rows = []
+    for s in np.arange(a, b - 1.999, 2.0):
+        w = rec.flight_data(start=s, end=s + 2.0)
+        e = epicycle(w)
+        if e is not None:
+            k = int(np.argmax(e.amplitude))
+            rows.append((s, float(np.mean(w.qbar)), e.amplitude[k], e.decay[k]))
+    print("    envelope (window start s: qbar kPa, stronger arm rad/s, undamped from the first, decay 1/s):")
+    for s, q, amp, decay in rows:
+        undamped = rows[0][2] * (q / rows[0][1]) ** 0.25
+        print(f"      {s:6.2f}: {q / 1e3:6.2f}  {amp:.4f}  {undamped:.4f}  {decay:+.2f}")
 
 
 def cli() -> None:
