@@ -261,7 +261,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         try:
             r = solver.solve(bigger, data, params.with_values(params.clipped(start.start)),
                              max_passes=max_passes + 1, sigma=[c.sigma for c in base.channels.values()],
-                             newton_first=True)
+                             newton_first=True, levenberg=True)
             if r.converged:
                 return r
         except SpinfitError:
@@ -273,7 +273,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         try:
             p = params.with_values(values) if values else params
             r = solver.solve(bigger, data, p, max_passes=1, max_evaluations=25 if len(starts) > 1 else 100,
-                             tol=1e-7, sigma=sigma, newton_first=True)
+                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True)
         except SpinfitError:
             continue
         if best is None or r.cost < best.cost:
@@ -284,7 +284,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         raise SpinfitError(f"the model with {effect} could not be fitted")
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
-                        newton_first=True)
+                        newton_first=True, levenberg=True)
 
 
 def _as_screened(base: FitResult, r: FitResult, s: Screen) -> bool:

@@ -16,6 +16,18 @@ here an iteration costs one small SVD (``benchmarks/README.md``, "Figures behind
 It does not handle bounds beyond refusing them: a step that would leave them,
 or a start it cannot improve, ends with ``converged = False`` and the caller
 goes on with ``least_squares`` (trust region with bounds) from the best point.
+
+With ``levenberg=True`` neither a rejected step nor one that would leave the
+bounds is the end.  A parameter at a bound that the step pushes outward is held
+there, and the step of the others solved without it (an active set); a step
+that would cross a bound is cut back to it (projected).  The damping
+(Levenberg-Marquardt) is kept from step to step: a rejection raises it tenfold,
+an accepted step lowers it as far as the linearised model predicted the fall of
+the cost (Nielsen's rule); a trial step after a rejection is evaluated without
+its Jacobian; only ``MAX_REJECTED`` rejections in a row end the iterations.  The
+convergence test is that of the undamped step.  A fit far from the solution with large
+residuals (a candidate effect added to a model that misses it) then converges
+where the plain steps overshoot, without handing over to ``least_squares``.
 """
 
 from __future__ import annotations
@@ -49,7 +61,12 @@ converges farther away is followed by a fresh Jacobian.  (A Jacobian handed in, 
 is kept wherever its bend shows that it serves.)"""
 
 MAX_REJECTED = 4
-"""Rejected (uphill) steps before giving up; each one raises the damping tenfold."""
+"""Rejected (uphill) steps before giving up; each one raises the damping tenfold.  (With
+``levenberg=True``: rejections in a row.)"""
+
+MIN_DAMPING = 1e-3
+"""The damping of the first damped step, relative to the squared singular values of the
+Jacobian with unit columns; with ``levenberg=True`` a damping lowered below it becomes zero."""
 
 
 @dataclass(frozen=True)
@@ -116,9 +133,33 @@ def _step(r, J, damping, parts):
     return step, np.sqrt(var * scale)
 
 
+def inside(x, lo, hi):
+    """``x`` clipped to ``[lo, hi]``, a ``1e-10`` of their span inside (infinite bounds: of 1)."""
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return np.clip(x, lo + 1e-10 * span, hi - 1e-10 * span)
+
+
+def _bounded(r, J, damping, parts, step, x, lo, hi):
+    """``step`` with the parameters at a bound that it pushes outward held there: the step of
+    the others is solved again without them (an active set), until none is pushed out."""
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    at_lo, at_hi = x - lo <= 1e-8 * span, hi - x <= 1e-8 * span
+    held = (at_lo & (step < 0)) | (at_hi & (step > 0))
+    while held.any() and not held.all():
+        free = ~held
+        sub, _ = _step(r, J[:, free], damping, decompose(J[:, free]))
+        step = np.zeros_like(step)
+        step[free] = sub
+        more = held | (at_lo & (step < 0)) | (at_hi & (step > 0))
+        if np.array_equal(more, held):
+            return step
+        held = more
+    return np.zeros_like(step) if held.all() else step
+
+
 def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
                  max_evaluations: int = 12, step_tol: float = STEP_TOL,
-                 jacobian_at: np.ndarray | None = None) -> GaussNewtonResult:
+                 jacobian_at: np.ndarray | None = None, levenberg: bool = False) -> GaussNewtonResult:
     """Minimise ``0.5 |r(x)|^2`` from a start near the solution.
 
     A step that ends within ``CHORD`` sigmas of where the Jacobian was
@@ -142,7 +183,8 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     x0 : ndarray (n,)
         Start, inside ``[lo, hi]``.
     lo, hi : ndarray (n,)
-        Bounds; a step that would cross one ends the iterations unconverged.
+        Bounds; a step that would cross one ends the iterations unconverged (with
+        ``levenberg``: is cut back to it).
     max_evaluations : int
     step_tol : float
         Convergence: every component of the next step below ``step_tol``
@@ -151,6 +193,9 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         A point within ``CHORD`` sigmas of ``x0`` whose Jacobian ``evaluate``
         has at hand: the first step is then a chord step from it, and ``x0``
         needs only its residuals.
+    levenberg : bool
+        Keep and adapt the damping after a rejected step, and hold at a bound the parameters
+        a step would push beyond it, instead of ending (module docstring).
 
     Returns
     -------
@@ -168,6 +213,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         return GaussNewtonResult(x, np.inf, False, 1, njev, "the model is not finite at the start", x_J)
     cost = 0.5 * float(r @ r)
     nfev, damping, rejected, chords = 1, 0.0, 0, 0
+    stale, missed = False, False   # levenberg: the Jacobian is not at x; the last trial was rejected
     # the Jacobian's relative change over the chord steps, as their residuals show it (a
     # Jacobian from elsewhere is not trusted until a chord step has measured it)
     bend = 0.0 if x_J is x else np.inf
@@ -177,7 +223,14 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         if parts is None or parts[0] is not J:
             parts = (J, decompose(J))
         step, sigma = _step(r, J, damping, parts[1])
-        small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
+        if levenberg:
+            step = _bounded(r, J, damping, parts[1], step, x, lo, hi)
+        if levenberg and damping:         # the test is the undamped step's
+            plain, sigma = _step(r, J, 0.0, parts[1])
+            plain = _bounded(r, J, 0.0, parts[1], plain, x, lo, hi)
+            small = np.all(np.abs(plain) <= step_tol * sigma)
+        else:
+            small = damping == 0.0 and np.all(np.abs(step) <= step_tol * sigma)
         near_end = handed or np.all(np.abs(x - x_J) <= REACH * sigma)
         reached = x_J is x or (bend <= BEND_TOL and near_end)
         if small and reached:
@@ -186,36 +239,54 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         if nfev >= max_evaluations:
             return GaussNewtonResult(x, cost, False, nfev, njev, "evaluation limit reached", x_J)
         near = np.all(np.abs(x - x_J) <= CHORD * sigma)
-        if x_J is not x and (small or chords >= MAX_CHORDS or damping or not near):
+        if x_J is not x and (small or chords >= MAX_CHORDS or damping or not near or stale):
             r, J = evaluate(x, True)      # the Jacobian here: the one at hand is too far or bent
-            x_J, chords, bend, handed = x, 0, 0.0, False
+            x_J, chords, bend, handed, stale = x, 0, 0.0, False, False
             nfev += 1
             njev += 1
             continue
         trial = x + step
         if np.any(trial < lo) or np.any(trial > hi):
-            return GaussNewtonResult(x, cost, False, nfev, njev, "a step would leave the bounds", x_J)
+            if not levenberg:
+                return GaussNewtonResult(x, cost, False, nfev, njev, "a step would leave the bounds", x_J)
+            trial = inside(trial, lo, hi)     # projected: the next steps hold it at the bound
+            step = trial - x
         short = chordable and damping == 0.0 and np.all(np.abs(trial - x_J) <= CHORD * sigma)
-        r_new, J_new = evaluate(trial, not short)
+        lean = levenberg and missed and not short   # after a rejection, likely rejected: no Jacobian
+        r_new, J_new = evaluate(trial, not (short or lean))
         nfev += 1
         cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
-        if cost_new <= cost and (short or np.all(np.isfinite(J_new))):
+        if cost_new <= cost and (short or lean or np.all(np.isfinite(J_new))):
             if short:                     # the chord fixed point is off by about bend sigmas
                 change = J @ step
                 seen = 2.0 * float(np.linalg.norm(r_new - r - change)) / max(float(np.linalg.norm(change)),
                                                                               1e-300)
                 bend = seen if np.isinf(bend) else max(bend, seen)
                 chordable = bend <= BEND_TOL
+            if levenberg and damping:     # Nielsen: lower the damping as the linear model predicted
+                after = r + J @ step       # (the step as taken: projected onto the bounds)
+                predicted = cost - 0.5 * float(after @ after)
+                rho = (cost - cost_new) / predicted if predicted > 0 else 0.0
+                damping *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                damping = 0.0 if damping < 0.01 * MIN_DAMPING else damping
+            else:
+                damping = 0.0
             x, r, cost = trial, r_new, cost_new
             if short:
                 chords += 1
+            elif lean:
+                stale = True              # its Jacobian next, wherever the one at hand lies
             else:
                 J, x_J, chords, handed = J_new, x, 0, False
                 njev += 1
-            damping = 0.0
+            missed = False
+            if levenberg:
+                rejected = 0
             continue
         rejected += 1
         if rejected > MAX_REJECTED:
             return GaussNewtonResult(x, cost, False, nfev, njev, "no step lowers the cost", x_J)
+        if levenberg:
+            missed = True
         # Levenberg-Marquardt: shorten the step towards the (scaled) gradient
-        damping = max(10.0 * damping, 1e-3)
+        damping = max(10.0 * damping, MIN_DAMPING)

@@ -43,7 +43,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
           warnings: Iterable[str] = (), tol: float = 1e-9, sigma=None, newton_first: bool = False,
           known: Linearisation | None = None, outputs: Evaluation | None = None,
           step_tol: float = STEP_TOL, progress: Callable[[FitProgress], None] | None = None,
-          stage: str = "fit") -> FitResult:
+          stage: str = "fit", levenberg: bool = False) -> FitResult:
     """One fit from ``params`` as given, with no data guesses and no second start.
 
     Parameters
@@ -80,6 +80,10 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         evaluation (a long fit's progress line; no I/O here).
     stage : str
         The :attr:`~estimator.fitting.result.FitProgress.stage` it reports.
+    levenberg : bool
+        With ``newton_first``: the Gauss-Newton steps keep a Levenberg-Marquardt damping after
+        a rejected step and damp a step that would leave the bounds
+        (:func:`~estimator.fitting.gauss_newton.gauss_newton`), before any ``least_squares``.
 
     Returns
     -------
@@ -167,7 +171,8 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         res = None
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
-                res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held)
+                res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held,
+                                   levenberg=levenberg)
             x = res.x
         if res is None or not res.converged:
             try:
