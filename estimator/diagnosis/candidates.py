@@ -245,11 +245,13 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     maximum-likelihood step), is fitted from that start by Gauss-Newton steps,
     the noise passes starting from the current fit's levels: the step is most
     of the way there.  An instrument's dynamics or a delay, whose
-    parameters shape the response, gets several starts placed by the measured
-    lag (:func:`nonlinear_starts`); each gets a short fit, in that order, until
+    parameters shape the response, gets several starts: the screen's step
+    where it gives one, then those placed by the measured lag
+    (:func:`nonlinear_starts`); each gets a short fit, in that order, until
     one converges to a cost no higher than its screen's linearised step
-    predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`): the
-    lag did not mislead and the starts left are not tried.  The best is then
+    predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`, to
+    :data:`SCREENED_COST`): it lies in the basin the step points to and the
+    starts left are not tried.  The best is then
     fitted to convergence, the noise passes starting from the current fit's
     levels.  So does an effect whose start does not converge.  Every fit takes
     Gauss-Newton steps first and the trust region only where they fail.
@@ -268,10 +270,12 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
             pass
     sigma = [c.sigma for c in base.channels.values()]
     starts = nonlinear_starts(effect, fast_omega, lag_deg)
+    if shaping and start is not None and start.start:
+        starts = [start.start] + starts
     best = None
     for values in starts:
         try:
-            p = params.with_values(values) if values else params
+            p = params.with_values(params.clipped(values)) if values else params
             r = solver.solve(bigger, data, p, max_passes=1, max_evaluations=25 if len(starts) > 1 else 100,
                              tol=1e-7, sigma=sigma, newton_first=True, levenberg=True)
         except SpinfitError:
@@ -287,12 +291,21 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
                         newton_first=True, levenberg=True)
 
 
+SCREENED_COST = 0.25 * EQUIVALENT_LR
+"""How far above the cost the score test's linearised step predicts a start's short fit may
+end and still be taken as the basin the step points to (:func:`try_effect`): 2.5 units of
+the cost, 5 of the likelihood-ratio statistic, half the difference at which two candidates
+are told apart (:data:`EQUIVALENT_LR`).  The prediction is of first order: from the step
+itself an instrument's fit ends 1.8 above it on the service's window of the long flight, at
+the minimum every other start reaches too (``benchmarks/README.md``, section 6)."""
+
+
 def _as_screened(base: FitResult, r: FitResult, s: Screen) -> bool:
     """A start's short fit converged to a cost, at the current fit's noise levels, no higher
-    than the score test's linearised step predicts (:attr:`Screen.weighted_cost`, to half a
-    unit: one of the likelihood-ratio statistic): it lies in the basin the step points to, or
-    a better one, and the other starts are spared."""
-    return bool(r.converged and weighted_cost(r.residuals, base) <= s.weighted_cost + 0.5)
+    than the score test's linearised step predicts (:attr:`Screen.weighted_cost`, to
+    :data:`SCREENED_COST`): it lies in the basin the step points to, or a better one, and the
+    other starts are spared."""
+    return bool(r.converged and weighted_cost(r.residuals, base) <= s.weighted_cost + SCREENED_COST)
 
 
 NOT_TRIED = "not tried"

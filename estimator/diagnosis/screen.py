@@ -82,8 +82,9 @@ class Screen:
         ``delta_bic < PASS_BIC``: the candidate is worth a refit.
     start : dict
         Free parameter -> its value after the linearised step weighted by the current fit's
-        noise levels, where the effect's local coordinates are its parameters (a refit's
-        start); empty otherwise.
+        noise levels (a refit's start), the effect's local coordinates mapped back to its
+        parameters (:meth:`~estimator.model.effects.base.Effect.unchart`); empty where they
+        map to none (an instrument's ``c = 0``).
     unidentified : tuple of str
         The effect's parameters the linearised information does not determine
         (:func:`poorly_determined`; judged only where ``start`` is given).
@@ -191,7 +192,10 @@ def screen(model: Model, data: FlightData, base: FitResult, effect: str, fast_om
     e1, step, cov = _ml_step(e0, J, lo, hi, base)
     identity = len(own) < len(cls.parameters) or np.allclose(
         _chart_derivative(cls, {n: float(theta0[names.index(n)]) for n in absent}), np.eye(len(absent)))
-    start = {n: float(theta0[i] + step[i]) for i, n in enumerate(names)} if identity else {}
+    start = {n: float(theta0[i] + step[i]) for i, n in enumerate(names)}
+    if not identity:                          # the step's local coordinates back in parameters
+        values = cls.unchart(u0 + step[idx])
+        start = {} if values is None else {**start, **values}
     unid = ()
     if identity:
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))

@@ -130,6 +130,12 @@ class Effect:
         return tuple(values[p.name] for p in cls.parameters)
 
     @classmethod
+    def unchart(cls, coordinates) -> dict[str, float] | None:
+        """The parameter values at local ``coordinates`` of :meth:`chart` (None where none
+        has them).  Default: the coordinates themselves."""
+        return {p.name: float(v) for p, v in zip(cls.parameters, coordinates)}
+
+    @classmethod
     def chart_bounds(cls) -> tuple:
         """``(lo, hi)`` of each local coordinate of :meth:`chart`: the parameters' bounds by default."""
         return tuple(p.bounds for p in cls.parameters)

@@ -93,6 +93,16 @@ class Dynamics(Effect):
         return (0.0, float("inf")), (0.0, float("inf"))
 
     @classmethod
+    def unchart(cls, coordinates):
+        """The inverse of :meth:`chart`: ``wn = 1 / sqrt(c)``, ``zeta = b wn / 2``; None where
+        ``c <= 0`` (no instrument of finite frequency)."""
+        b, c = (float(v) for v in coordinates)
+        if not c > 0.0:
+            return None
+        wn = 1.0 / np.sqrt(c)
+        return {cls.wn: float(wn), cls.zeta: float(0.5 * b * wn)}
+
+    @classmethod
     def implausible(cls, values, fast_omega):
         """An instrument below half the motion's frequency would attenuate that motion at
         least threefold and lag it by over 150 degrees: no flight instrument is built so, and
