@@ -254,16 +254,20 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     starts left are not tried.  The best is then
     fitted to convergence, the noise passes starting from the current fit's
     levels.  So does an effect whose start does not converge.  Every fit takes
-    Gauss-Newton steps first and the trust region only where they fail.
+    Gauss-Newton steps first (Levenberg-Marquardt damped where they overshoot, held
+    at the bounds) and the trust region only where they fail.  A candidate is
+    judged by its cost and its white sigmas: its fit leaves the coloured
+    covariance out (``covariance_coloured`` all NaN), and the model the diagnosis
+    adds is refitted in full.
     """
     bigger = model.with_effect(effect)
     params = parameters_for(bigger, base.parameters)
     shaping = catalog.REGISTRY[effect].stage in (Stage.DYNAMICS, Stage.DELAY)
-    if start is not None and start.start and not shaping:
+    if start is not None and start.settled and not shaping:
         try:
-            r = solver.solve(bigger, data, params.with_values(params.clipped(start.start)),
-                             max_passes=max_passes + 1, sigma=[c.sigma for c in base.channels.values()],
-                             newton_first=True, levenberg=True)
+            r = solver.solve(bigger, data, params.with_values(params.clipped(start.settled)),
+                             max_passes=max_passes + 1, sigma=[start.rms_after[c] for c in base.channels],
+                             newton_first=True, levenberg=True, coloured=False)
             if r.converged:
                 return r
         except SpinfitError:
@@ -277,7 +281,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         try:
             p = params.with_values(params.clipped(values)) if values else params
             r = solver.solve(bigger, data, p, max_passes=1, max_evaluations=25 if len(starts) > 1 else 100,
-                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True)
+                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True, coloured=False)
         except SpinfitError:
             continue
         if best is None or r.cost < best.cost:
@@ -288,7 +292,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         raise SpinfitError(f"the model with {effect} could not be fitted")
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
-                        newton_first=True, levenberg=True)
+                        newton_first=True, levenberg=True, coloured=False)
 
 
 SCREENED_COST = 0.25 * EQUIVALENT_LR

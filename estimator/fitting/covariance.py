@@ -13,7 +13,7 @@ from .coloured import coloured_information, gram, information_inverse
 
 
 def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings: list,
-                K: np.ndarray | None = None):
+                K: np.ndarray | None = None, coloured: bool = True):
     """The parameters' covariance, plain and for coloured residuals.
 
     Parameters
@@ -30,6 +30,9 @@ def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings
         Appended to: unidentified parameters, approximate coloured sigmas.
     K : ndarray (C, P, P), optional
         :func:`estimator.fitting.coloured.gram` of ``jac``, when the caller has it.
+    coloured : bool
+        False leaves the coloured covariance out (all NaN): a fit judged by its cost and
+        white sigmas alone (a diagnosis's candidate) spares its cost.
 
     Returns
     -------
@@ -46,6 +49,8 @@ def covariances(jac: np.ndarray, e: np.ndarray, sig: np.ndarray, names, warnings
     Ainv, unidentified, Aplus = _pinv(A, names)
     if unidentified:
         warnings.append("the data do not identify: " + ", ".join(unidentified))
+    if not coloured:
+        return Ainv @ B @ Ainv, np.full((P, P), np.nan)
     colour = coloured_information(jac, w, e, Aplus, K)
     if colour.approximate:
         warnings.append(f"coloured sigmas approximate: the residuals' noise model misses their "

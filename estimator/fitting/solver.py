@@ -43,7 +43,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
           warnings: Iterable[str] = (), tol: float = 1e-9, sigma=None, newton_first: bool = False,
           known: Linearisation | None = None, outputs: Evaluation | None = None,
           step_tol: float = STEP_TOL, progress: Callable[[FitProgress], None] | None = None,
-          stage: str = "fit", levenberg: bool = False) -> FitResult:
+          stage: str = "fit", levenberg: bool = False, coloured: bool = True) -> FitResult:
     """One fit from ``params`` as given, with no data guesses and no second start.
 
     Parameters
@@ -84,6 +84,9 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         With ``newton_first``: the Gauss-Newton steps keep a Levenberg-Marquardt damping after
         a rejected step and damp a step that would leave the bounds
         (:func:`~estimator.fitting.gauss_newton.gauss_newton`), before any ``least_squares``.
+    coloured : bool
+        False leaves :attr:`~estimator.fitting.result.FitResult.covariance_coloured` out (all
+        NaN), for a fit judged by its cost and white sigmas alone.
 
     Returns
     -------
@@ -204,7 +207,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         raise FitError(f"the model is not finite where the fit ended; {_CHECK}")
     try:
         with np.errstate(over="ignore", invalid="ignore"):     # overflowed: LinAlgError below
-            cov, cov_coloured = covariances(linear.jac, e, sig, names, warnings)
+            cov, cov_coloured = covariances(linear.jac, e, sig, names, warnings, coloured=coloured)
     except np.linalg.LinAlgError:
         raise FitError(f"the parameters' information matrix is not finite where the fit ended; {_CHECK}") from None
     fitted = with_estimates(params, x, cov, lo, hi, warnings)
