@@ -263,10 +263,10 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     bigger = model.with_effect(effect)
     params = parameters_for(bigger, base.parameters)
     shaping = catalog.REGISTRY[effect].stage in (Stage.DYNAMICS, Stage.DELAY)
-    if start is not None and start.settled and not shaping:
+    if start is not None and start.start and not shaping:
         try:
-            r = solver.solve(bigger, data, params.with_values(params.clipped(start.settled)),
-                             max_passes=max_passes + 1, sigma=[start.rms_after[c] for c in base.channels],
+            r = solver.solve(bigger, data, params.with_values(params.clipped(start.start)),
+                             max_passes=max_passes + 1, sigma=[c.sigma for c in base.channels.values()],
                              newton_first=True, levenberg=True, coloured=False)
             if r.converged:
                 return r

@@ -92,10 +92,6 @@ class Screen:
         ``0.5 sum (e / sigma)^2`` of the residuals after the linearised step weighted by the
         current fit's noise levels ``sigma`` (its RMS per channel): the cost a refit at those
         levels reaches in the basin the step points to, to first order.
-    settled : dict
-        As ``start``, after the step of the last maximum-likelihood pass, weighted by the
-        noise levels the passes settled at (``rms_after``): a refit that starts there with
-        those levels may settle in its first pass.
 
     Examples
     --------
@@ -131,7 +127,6 @@ class Screen:
     start: dict = field(default_factory=dict, repr=False)
     unidentified: tuple[str, ...] = ()
     weighted_cost: float = float("inf")
-    settled: dict = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict:
         return {"lr": self.lr, "delta_bic": self.delta_bic, "explained": self.explained,
@@ -194,11 +189,13 @@ def screen(model: Model, data: FlightData, base: FitResult, effect: str, fast_om
         u0 = np.array(cls.chart({n: float(theta0[names.index(n)]) for n in absent}), dtype=float)
         blo, bhi = np.array(cls.chart_bounds(), dtype=float).T
         lo[idx], hi[idx] = blo - u0, bhi - u0
-    e1, step, cov, last = _ml_step(e0, J, lo, hi, base)
+    e1, step, cov = _ml_step(e0, J, lo, hi, base)
     identity = len(own) < len(cls.parameters) or np.allclose(
         _chart_derivative(cls, {n: float(theta0[names.index(n)]) for n in absent}), np.eye(len(absent)))
-    start = _values(cls, names, theta0, step, None if identity else (idx, u0))
-    settled = _values(cls, names, theta0, last, None if identity else (idx, u0))
+    start = {n: float(theta0[i] + step[i]) for i, n in enumerate(names)}
+    if not identity:                          # the step's local coordinates back in parameters
+        values = cls.unchart(u0 + step[idx])
+        start = {} if values is None else {**start, **values}
     unid = ()
     if identity:
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -217,19 +214,7 @@ def screen(model: Model, data: FlightData, base: FitResult, effect: str, fast_om
     rms = {c: float(np.sqrt(v)) for c, v in zip(base.channels, r1)}
     weighted = weighted_cost(e0 - J @ step, base)
     return Screen(effect, lr, dbic, explained, rms, tuple(float(v) for v in n_eff), bool(dbic < PASS_BIC),
-                  start, unid, weighted, settled)
-
-
-def _values(cls, names, theta0, step, chart):
-    """Free parameter -> its value after ``step``; ``chart``: ``(indices, u0)`` where the effect's
-    own parameters stepped in its local coordinates from ``u0`` (mapped back; {} where they
-    map to none)."""
-    values = {n: float(theta0[i] + step[i]) for i, n in enumerate(names)}
-    if chart is None:
-        return values
-    idx, u0 = chart
-    own = cls.unchart(u0 + step[idx])
-    return {} if own is None else {**values, **own}
+                  start, unid, weighted)
 
 
 def weighted_cost(e: np.ndarray, base: FitResult) -> float:
@@ -308,7 +293,7 @@ def _ml_step(e0, J, lo, hi, base):
     """Residuals after the linearised maximum-likelihood step inside the bounds; the step of its
     first pass, weighted by the current fit's noise levels (a refit's start: the noise passes of
     the refit then settle from where the current fit's did); the last pass's covariance (the
-    inverse of the weighted information, unconstrained); the last pass's step."""
+    inverse of the weighted information, unconstrained)."""
     n, m, P = J.shape
     sig = np.array([max(c.rms, 1e-300) for c in base.channels.values()])
     e1, step, cov = e0, np.zeros(P), np.full((P, P), np.inf)
@@ -330,4 +315,4 @@ def _ml_step(e0, J, lo, hi, base):
         first = step if first is None else first
         e1 = e0 - J @ step
         sig = np.maximum(np.sqrt(np.mean(e1 ** 2, axis=0)), 1e-300)
-    return e1, first, cov, step
+    return e1, first, cov
