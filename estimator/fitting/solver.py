@@ -82,8 +82,11 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         The :attr:`~estimator.fitting.result.FitProgress.stage` it reports.
     levenberg : bool
         With ``newton_first``: the Gauss-Newton steps keep a Levenberg-Marquardt damping after
-        a rejected step and damp a step that would leave the bounds
-        (:func:`~estimator.fitting.gauss_newton.gauss_newton`), before any ``least_squares``.
+        a rejected step and hold the parameters a step would push out at their bounds
+        (:func:`~estimator.fitting.gauss_newton.gauss_newton`).  Where they do not converge
+        either, the pass starts over from where it started with the plain steps and then
+        ``least_squares``, as without it: the attempt costs its evaluations and changes
+        nothing.
     coloured : bool
         False leaves :attr:`~estimator.fitting.result.FitResult.covariance_coloured` out (all
         NaN), for a fit judged by its cost and white sigmas alone.
@@ -176,6 +179,8 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
             with np.errstate(over="ignore", invalid="ignore"):
                 res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held,
                                    levenberg=levenberg)
+                if levenberg and not res.converged:   # start over as without: nothing changes
+                    res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held)
             x = res.x
         if res is None or not res.converged:
             try:
