@@ -236,3 +236,15 @@ def test_orders_of_all_channels_at_once_are_levinsons():
         assert coloured.ar_orders(r, n).tolist() == each
         picked |= set(each)
     assert {0, 1, 2} <= picked          # the orders BIC picks are not all the same
+
+
+def test_a_fit_told_to_leave_the_coloured_covariance_out_has_the_same_white_one():
+    from estimator.fitting.covariance import covariances
+    rng = np.random.default_rng(3)
+    jac = rng.normal(size=(200, 4, 3))
+    e = rng.normal(size=(200, 4)) * np.array([0.1, 0.1, 1.0, 1.0])
+    sig = np.array([0.1, 0.1, 1.0, 1.0])
+    full = covariances(jac, e, sig, ("a", "b", "c"), [])
+    white, none = covariances(jac, e, sig, ("a", "b", "c"), [], coloured=False)
+    np.testing.assert_array_equal(white, full[0])
+    assert np.all(np.isnan(none)) and np.all(np.isfinite(full[1]))

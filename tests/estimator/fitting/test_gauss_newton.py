@@ -161,3 +161,31 @@ def test_the_previous_jacobian_serves_only_on_the_same_grid():
     fresh = refit(replace(first, parameters=changed, handoff=None), data, weights=sc.fit["weights"])
     assert moved.jacobians >= 1
     np.testing.assert_allclose(moved.prediction, fresh.prediction, rtol=0, atol=1e-9)
+
+
+def test_damped_steps_converge_where_the_plain_ones_find_no_step_down():
+    fun, jac = _problem(6)
+    start = np.array([1.0, 1.7, 0.55])                 # the plain step overshoots, and again damped
+    inf = np.full(3, np.inf)
+    plain = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, -inf, inf)
+    assert not plain.converged and plain.message == "no step lowers the cost"
+    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, -inf, inf, levenberg=True)
+    assert out.converged, out.message
+    ref = least_squares(fun, start, jac=jac, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    sigma = np.sqrt(np.diag(np.linalg.inv(ref.jac.T @ ref.jac)))
+    assert np.all(np.abs(out.x - ref.x) <= STEP_TOL * sigma), (out.x - ref.x) / sigma
+
+
+def test_with_damped_steps_a_parameter_pushed_across_its_bound_is_held_there():
+    fun, jac = _problem(4)
+    lo = np.array([0.0, 0.0, 0.0])
+    hi = np.array([10.0, 1.5, 1.0])                               # the decay's solution lies beyond 1.5
+    start = np.array([3.0, 1.45, 0.4])
+    out = gauss_newton(lambda x, j: (fun(x), jac(x) if j else None), start, lo, hi, levenberg=True)
+    assert out.converged, out.message
+    ref = least_squares(fun, start, jac=jac, bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    assert ref.x[1] == pytest.approx(1.5) and out.x[1] == pytest.approx(1.5, abs=1e-8)
+    J = jac(ref.x)[:, [0, 2]]                                     # the others: their own sigmas
+    sigma = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    assert np.all(np.abs(out.x[[0, 2]] - ref.x[[0, 2]]) <= STEP_TOL * sigma)
+    assert np.all((out.x >= lo) & (out.x <= hi))

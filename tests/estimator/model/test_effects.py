@@ -258,3 +258,19 @@ def test_the_gyro_tilt_reads_the_roll_rate_into_the_lateral_rates():
     ideal, _, _ = simulated((), {}, duration=0.2)
     assert np.allclose(data.y[:, 0] - ideal.y[:, 0], 0.01 * sim.p, rtol=1e-6, atol=1e-9)
     assert np.allclose(data.y[:, 1] - ideal.y[:, 1], -0.008 * sim.p, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", catalog.names())
+def test_unchart_undoes_the_chart_at_the_test_values(name):
+    # the screen steps in an effect's local coordinates and hands a refit their parameters back
+    cls = catalog.REGISTRY[name]
+    values = {p.name: TRUE_VALUES[name][p.name] for p in cls.parameters}
+    back = cls.unchart(cls.chart(values))
+    assert back.keys() == values.keys()
+    for k, v in values.items():
+        assert back[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+
+
+def test_an_instrument_without_a_second_order_term_has_no_parameters_in_the_chart():
+    cls = catalog.REGISTRY["gyro_dynamics"]
+    assert cls.unchart((0.01, 0.0)) is None and cls.unchart((0.01, -1e-6)) is None
