@@ -237,7 +237,7 @@ def nonlinear_starts(effect, fast_omega: float, lag_deg: float | None):
 
 def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
                fast_omega: float, lag_deg: float | None = None, max_passes: int = 3,
-               start: Screen | None = None) -> FitResult:
+               start: Screen | None = None, states: np.ndarray | None = None) -> FitResult:
     """Refit with ``effect`` added, from the current solution (best of its starts).
 
     An effect whose parameters enter linearly, screened with a start
@@ -258,7 +258,9 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     at the bounds) and the trust region only where they fail.  A candidate is
     judged by its cost and its white sigmas: its fit leaves the coloured
     covariance out (``covariance_coloured`` all NaN), and the model the diagnosis
-    adds is refitted in full.
+    adds is refitted in full.  ``states``: the current model's state history
+    (:func:`~estimator.diagnosis.screen.base_sensitivities`), where the
+    nonlinear path of an effect such as the cubic stiffness starts its iterations.
     """
     bigger = model.with_effect(effect)
     params = parameters_for(bigger, base.parameters)
@@ -267,7 +269,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         try:
             r = solver.solve(bigger, data, params.with_values(params.clipped(start.start)),
                              max_passes=max_passes + 1, sigma=[c.sigma for c in base.channels.values()],
-                             newton_first=True, levenberg=True, coloured=False)
+                             newton_first=True, levenberg=True, coloured=False, guess=states)
             if r.converged:
                 return r
         except SpinfitError:
@@ -281,7 +283,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         try:
             p = params.with_values(params.clipped(values)) if values else params
             r = solver.solve(bigger, data, p, max_passes=1, max_evaluations=25 if len(starts) > 1 else 100,
-                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True, coloured=False)
+                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True, coloured=False, guess=states)
         except SpinfitError:
             continue
         if best is None or r.cost < best.cost:
@@ -292,7 +294,7 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         raise SpinfitError(f"the model with {effect} could not be fitted")
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
-                        newton_first=True, levenberg=True, coloured=False)
+                        newton_first=True, levenberg=True, coloured=False, guess=states)
 
 
 SCREENED_COST = 0.25 * EQUIVALENT_LR
@@ -393,7 +395,7 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
             errors[e] = refits_spent(max_refits)
         wanted = wanted[:max_refits]
     jobs = [(model, data, replace(base, handoff=None), e, fast_omega, (lags or {}).get(catalog.REGISTRY[e].group),
-             screens[e]) for e in wanted]
+             screens[e], sens.states) for e in wanted]
     results = _run(jobs, wanted, executor, deadline, progress, step)
     out = []
     for e in effects:
@@ -443,10 +445,10 @@ def _scored(base: FitResult, r: FitResult, effect: str, fast_omega: float, s: Sc
 
 @single_blas_thread
 def refit_job(model: Model, data: FlightData, base: FitResult, effect: str, fast_omega: float,
-              lag: float | None, start: Screen | None):
+              lag: float | None, start: Screen | None, states: np.ndarray | None = None):
     """One candidate's refit, as a worker process runs it: the fit, or its error's message."""
     try:
-        return try_effect(model, data, base, effect, fast_omega, lag, start=start)
+        return try_effect(model, data, base, effect, fast_omega, lag, start=start, states=states)
     except SpinfitError as exc:
         return str(exc)
 

@@ -258,7 +258,8 @@ def _linearisation(model, bigger, data, base, params, own, sens):
             J[:, :, names.index(n)] = p.jac[:, :, k]
     else:
         # forward differences from the current outputs: the nonlinear term vanishes there, and the
-        # nonlinear path's outputs agree with the linear path's to ~1e-6 of themselves
+        # nonlinear path's outputs agree with the linear path's to ~1e-6 of themselves; its
+        # iterations start from the current model's states
         y0 = sens.y
         theta = mine.vector()
         lo, hi = mine.bounds()
@@ -268,7 +269,8 @@ def _linearisation(model, bigger, data, base, params, own, sens):
             h = h if theta[k] + h <= hi[k] else -h
             up = theta.copy()
             up[k] += h
-            J[:, :, names.index(n)] = (predict(bigger, mine, data, up, jacobian=False).y - y0) / h
+            J[:, :, names.index(n)] = (predict(bigger, mine, data, up, jacobian=False, guess=sens.states).y
+                                       - y0) / h
     base_names = list(sens.names)
     for i, n in enumerate(names):
         if n not in own:

@@ -43,7 +43,8 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
           warnings: Iterable[str] = (), tol: float = 1e-9, sigma=None, newton_first: bool = False,
           known: Linearisation | None = None, outputs: Evaluation | None = None,
           step_tol: float = STEP_TOL, progress: Callable[[FitProgress], None] | None = None,
-          stage: str = "fit", levenberg: bool = False, coloured: bool = True) -> FitResult:
+          stage: str = "fit", levenberg: bool = False, coloured: bool = True,
+          guess: np.ndarray | None = None) -> FitResult:
     """One fit from ``params`` as given, with no data guesses and no second start.
 
     Parameters
@@ -90,6 +91,10 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
     coloured : bool
         False leaves :attr:`~estimator.fitting.result.FitResult.covariance_coloured` out (all
         NaN), for a fit judged by its cost and white sigmas alone.
+    guess : ndarray, optional
+        A nearby state history (:attr:`~estimator.prediction.outputs.Prediction.states`, as
+        :func:`~estimator.prediction.paths.predict` takes it) that the nonlinear path starts
+        its iterations from until the fit has one of its own.
 
     Returns
     -------
@@ -110,7 +115,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
 
     computed: dict = {} if outputs is None else {np.asarray(outputs.theta).tobytes(): outputs.prediction}
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}
-    last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
+    last: dict = {} if guess is None else {"states": guess}   # the nonlinear path starts from it
     made = {True: 0, False: 0}    # predictions computed, with and without the Jacobian
     reuse = Reuse()               # a Jacobian at a point whose outputs are known: their work is done
 

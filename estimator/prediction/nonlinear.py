@@ -127,6 +127,8 @@ def predict_nonlinear(model, pset, data, theta, jacobian, guess=None):
     """Outputs and sensitivities of a nonlinear model (see module docstring)."""
     m = refinement(model, pset, data, theta)
     fine = refined(data, m)
+    if guess is not None and m > 1 and guess.shape[0] == data.n:     # on the data's grid: onto the fine one
+        guess = np.stack([np.interp(fine.t, data.t, guess[:, j]) for j in range(guess.shape[1])], axis=1)
     if guess is not None and guess.shape[0] != fine.n:
         guess = None
     z = trajectory(model, pset, fine, theta, guess)

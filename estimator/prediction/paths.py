@@ -40,7 +40,10 @@ def predict(model: Model, pset: ParameterSet, data: FlightData, theta=None,
         Compute ``d y / d theta`` too.
     guess : ndarray (N, nz), optional
         A nearby state history (``Prediction.states``) to start the
-        nonlinear path's iterations from; ignored by linear models.
+        nonlinear path's iterations from, on its refined grid or on the data's
+        (interpolated onto the refined one: a linear model's states near a
+        nonlinear one's); ignored by linear models, and where its states are
+        not the model's.
     reuse : Reuse, optional
         Keeps the propagation of a prediction without the Jacobian, and
         hands it to one with it at the same ``theta`` (linear models in

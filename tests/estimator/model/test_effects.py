@@ -274,3 +274,17 @@ def test_unchart_undoes_the_chart_at_the_test_values(name):
 def test_an_instrument_without_a_second_order_term_has_no_parameters_in_the_chart():
     cls = catalog.REGISTRY["gyro_dynamics"]
     assert cls.unchart((0.01, 0.0)) is None and cls.unchart((0.01, -1e-6)) is None
+
+
+def test_the_nonlinear_path_started_from_the_linear_models_states_ends_on_the_same_outputs():
+    # the screen and the candidates' refits hand the current (linear) model's states, on the data's
+    # grid, to the nonlinear path: a start, not an answer
+    data, _, true = simulated(("cubic_stiffness",), TRUE_VALUES["cubic_stiffness"], duration=0.2)
+    model = Model(("cubic_stiffness",))
+    ps = at_truth(model, true)
+    linear = predict(Model(()), at_truth(Model(()), true), data, jacobian=False)
+    assert linear.states.shape[0] == data.n
+    cold = predict(model, ps, data)
+    warm = predict(model, ps, data, guess=linear.states)
+    np.testing.assert_allclose(warm.y, cold.y, rtol=0, atol=1e-9 * np.max(np.abs(cold.y)))
+    np.testing.assert_allclose(warm.jac, cold.jac, rtol=0, atol=1e-9 * np.max(np.abs(cold.jac)))
