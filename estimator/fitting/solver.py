@@ -22,7 +22,7 @@ from ..model.parameters import ParameterSet
 from ..prediction.paths import predict
 from ..prediction.reuse import Reuse
 from .covariance import covariances, with_estimates
-from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton
+from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton, inside
 from .noise import channel_sigmas, residual_floor
 from .result import Evaluation, FitProgress, FitResult, Handoff, Linearisation, channel_stats
 
@@ -34,9 +34,6 @@ longer fit (a whole flight) drops them: ``8 nz P`` bytes a sample, three times t
 
 _CHECK = "check the vehicle constants and the flight conditions, or give better guesses with --guess"
 
-def interior(x, lo, hi):
-    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    return np.clip(x, lo + 1e-10 * span, hi - 1e-10 * span)
 
 def solve(model: Model, data: FlightData, params: ParameterSet, *,
           weights: Mapping[str, float] | None = None, max_passes: int = 8, max_evaluations: int = 200,
@@ -104,7 +101,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
     names = params.free_names
     P = len(names)
     lo, hi = params.bounds()
-    x = interior(params.vector(), lo, hi)
+    x = inside(params.vector(), lo, hi)
     if weights is not None:
         max_passes = 1
     floor = residual_floor(data.y)
