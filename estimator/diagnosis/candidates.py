@@ -237,7 +237,7 @@ def nonlinear_starts(effect, fast_omega: float, lag_deg: float | None):
 
 def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
                fast_omega: float, lag_deg: float | None = None, max_passes: int = 3,
-               start: Screen | None = None) -> FitResult:
+               start: Screen | None = None, states: np.ndarray | None = None) -> FitResult:
     """Refit with ``effect`` added, from the current solution (best of its starts).
 
     An effect whose parameters enter linearly, screened with a start
@@ -245,14 +245,22 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     maximum-likelihood step), is fitted from that start by Gauss-Newton steps,
     the noise passes starting from the current fit's levels: the step is most
     of the way there.  An instrument's dynamics or a delay, whose
-    parameters shape the response, gets several starts placed by the measured
-    lag (:func:`nonlinear_starts`); each gets a short fit, in that order, until
+    parameters shape the response, gets several starts: the screen's step
+    where it gives one, then those placed by the measured lag
+    (:func:`nonlinear_starts`); each gets a short fit, in that order, until
     one converges to a cost no higher than its screen's linearised step
-    predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`): the
-    lag did not mislead and the starts left are not tried.  The best is then
+    predicts (:attr:`~estimator.diagnosis.screen.Screen.weighted_cost`, to
+    :data:`SCREENED_COST`): it lies in the basin the step points to and the
+    starts left are not tried.  The best is then
     fitted to convergence, the noise passes starting from the current fit's
     levels.  So does an effect whose start does not converge.  Every fit takes
-    Gauss-Newton steps first and the trust region only where they fail.
+    Gauss-Newton steps first (Levenberg-Marquardt damped where they overshoot, held
+    at the bounds) and the trust region only where they fail.  A candidate is
+    judged by its cost and its white sigmas: its fit leaves the coloured
+    covariance out (``covariance_coloured`` all NaN), and the model the diagnosis
+    adds is refitted in full.  ``states``: the current model's state history
+    (:func:`~estimator.diagnosis.screen.base_sensitivities`), where the
+    nonlinear path of an effect such as the cubic stiffness starts its iterations.
     """
     bigger = model.with_effect(effect)
     params = parameters_for(bigger, base.parameters)
@@ -261,19 +269,21 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         try:
             r = solver.solve(bigger, data, params.with_values(params.clipped(start.start)),
                              max_passes=max_passes + 1, sigma=[c.sigma for c in base.channels.values()],
-                             newton_first=True)
+                             newton_first=True, levenberg=True, coloured=False, guess=states)
             if r.converged:
                 return r
         except SpinfitError:
             pass
     sigma = [c.sigma for c in base.channels.values()]
     starts = nonlinear_starts(effect, fast_omega, lag_deg)
+    if shaping and start is not None and start.start:
+        starts = [start.start] + starts
     best = None
     for values in starts:
         try:
-            p = params.with_values(values) if values else params
+            p = params.with_values(params.clipped(values)) if values else params
             r = solver.solve(bigger, data, p, max_passes=1, max_evaluations=25 if len(starts) > 1 else 100,
-                             tol=1e-7, sigma=sigma, newton_first=True)
+                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True, coloured=False, guess=states)
         except SpinfitError:
             continue
         if best is None or r.cost < best.cost:
@@ -284,15 +294,24 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
         raise SpinfitError(f"the model with {effect} could not be fitted")
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
-                        newton_first=True)
+                        newton_first=True, levenberg=True, coloured=False, guess=states)
+
+
+SCREENED_COST = 0.25 * EQUIVALENT_LR
+"""How far above the cost the score test's linearised step predicts a start's short fit may
+end and still be taken as the basin the step points to (:func:`try_effect`): 2.5 units of
+the cost, 5 of the likelihood-ratio statistic, half the difference at which two candidates
+are told apart (:data:`EQUIVALENT_LR`).  The prediction is of first order: from the step
+itself an instrument's fit ends 1.8 above it on the service's window of the long flight, at
+the minimum every other start reaches too (``benchmarks/README.md``, section 6)."""
 
 
 def _as_screened(base: FitResult, r: FitResult, s: Screen) -> bool:
     """A start's short fit converged to a cost, at the current fit's noise levels, no higher
-    than the score test's linearised step predicts (:attr:`Screen.weighted_cost`, to half a
-    unit: one of the likelihood-ratio statistic): it lies in the basin the step points to, or
-    a better one, and the other starts are spared."""
-    return bool(r.converged and weighted_cost(r.residuals, base) <= s.weighted_cost + 0.5)
+    than the score test's linearised step predicts (:attr:`Screen.weighted_cost`, to
+    :data:`SCREENED_COST`): it lies in the basin the step points to, or a better one, and the
+    other starts are spared."""
+    return bool(r.converged and weighted_cost(r.residuals, base) <= s.weighted_cost + SCREENED_COST)
 
 
 NOT_TRIED = "not tried"
@@ -376,7 +395,7 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
             errors[e] = refits_spent(max_refits)
         wanted = wanted[:max_refits]
     jobs = [(model, data, replace(base, handoff=None), e, fast_omega, (lags or {}).get(catalog.REGISTRY[e].group),
-             screens[e]) for e in wanted]
+             screens[e], sens.states) for e in wanted]
     results = _run(jobs, wanted, executor, deadline, progress, step)
     out = []
     for e in effects:
@@ -426,10 +445,10 @@ def _scored(base: FitResult, r: FitResult, effect: str, fast_omega: float, s: Sc
 
 @single_blas_thread
 def refit_job(model: Model, data: FlightData, base: FitResult, effect: str, fast_omega: float,
-              lag: float | None, start: Screen | None):
+              lag: float | None, start: Screen | None, states: np.ndarray | None = None):
     """One candidate's refit, as a worker process runs it: the fit, or its error's message."""
     try:
-        return try_effect(model, data, base, effect, fast_omega, lag, start=start)
+        return try_effect(model, data, base, effect, fast_omega, lag, start=start, states=states)
     except SpinfitError as exc:
         return str(exc)
 

@@ -22,7 +22,7 @@ from ..model.parameters import ParameterSet
 from ..prediction.paths import predict
 from ..prediction.reuse import Reuse
 from .covariance import covariances, with_estimates
-from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton
+from .gauss_newton import STEP_TOL, GaussNewtonResult, gauss_newton, inside
 from .noise import channel_sigmas, residual_floor
 from .result import Evaluation, FitProgress, FitResult, Handoff, Linearisation, channel_stats
 
@@ -34,16 +34,14 @@ longer fit (a whole flight) drops them: ``8 nz P`` bytes a sample, three times t
 
 _CHECK = "check the vehicle constants and the flight conditions, or give better guesses with --guess"
 
-def interior(x, lo, hi):
-    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    return np.clip(x, lo + 1e-10 * span, hi - 1e-10 * span)
 
 def solve(model: Model, data: FlightData, params: ParameterSet, *,
           weights: Mapping[str, float] | None = None, max_passes: int = 8, max_evaluations: int = 200,
           warnings: Iterable[str] = (), tol: float = 1e-9, sigma=None, newton_first: bool = False,
           known: Linearisation | None = None, outputs: Evaluation | None = None,
           step_tol: float = STEP_TOL, progress: Callable[[FitProgress], None] | None = None,
-          stage: str = "fit") -> FitResult:
+          stage: str = "fit", levenberg: bool = False, coloured: bool = True,
+          guess: np.ndarray | None = None) -> FitResult:
     """One fit from ``params`` as given, with no data guesses and no second start.
 
     Parameters
@@ -80,6 +78,20 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         evaluation (a long fit's progress line; no I/O here).
     stage : str
         The :attr:`~estimator.fitting.result.FitProgress.stage` it reports.
+    levenberg : bool
+        With ``newton_first``: the Gauss-Newton steps keep a Levenberg-Marquardt damping after
+        a rejected step and hold the parameters a step would push out at their bounds
+        (:func:`~estimator.fitting.gauss_newton.gauss_newton`).  Where they do not converge
+        either, the pass starts over from where it started with the plain steps and then
+        ``least_squares``, as without it: the attempt costs its evaluations and changes
+        nothing.
+    coloured : bool
+        False leaves :attr:`~estimator.fitting.result.FitResult.covariance_coloured` out (all
+        NaN), for a fit judged by its cost and white sigmas alone.
+    guess : ndarray, optional
+        A nearby state history (:attr:`~estimator.prediction.outputs.Prediction.states`, as
+        :func:`~estimator.prediction.paths.predict` takes it) that the nonlinear path starts
+        its iterations from until the fit has one of its own.
 
     Returns
     -------
@@ -89,7 +101,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
     names = params.free_names
     P = len(names)
     lo, hi = params.bounds()
-    x = interior(params.vector(), lo, hi)
+    x = inside(params.vector(), lo, hi)
     if weights is not None:
         max_passes = 1
     floor = residual_floor(data.y)
@@ -100,7 +112,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
 
     computed: dict = {} if outputs is None else {np.asarray(outputs.theta).tobytes(): outputs.prediction}
     full: dict = {} if known is None else {known.theta.tobytes(): known.prediction}
-    last: dict = {}    # the latest accepted state history: the nonlinear path starts from it
+    last: dict = {} if guess is None else {"states": guess}   # the nonlinear path starts from it
     made = {True: 0, False: 0}    # predictions computed, with and without the Jacobian
     reuse = Reuse()               # a Jacobian at a point whose outputs are known: their work is done
 
@@ -167,7 +179,10 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         res = None
         if newton_first:   # Gauss-Newton steps; the trust region if they fail
             with np.errstate(over="ignore", invalid="ignore"):
-                res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held)
+                res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held,
+                                   levenberg=levenberg)
+                if levenberg and not res.converged:   # start over as without: nothing changes
+                    res = gauss_newton(fun_jac, x, lo, hi, step_tol=step_tol, jacobian_at=held)
             x = res.x
         if res is None or not res.converged:
             try:
@@ -199,7 +214,7 @@ def solve(model: Model, data: FlightData, params: ParameterSet, *,
         raise FitError(f"the model is not finite where the fit ended; {_CHECK}")
     try:
         with np.errstate(over="ignore", invalid="ignore"):     # overflowed: LinAlgError below
-            cov, cov_coloured = covariances(linear.jac, e, sig, names, warnings)
+            cov, cov_coloured = covariances(linear.jac, e, sig, names, warnings, coloured=coloured)
     except np.linalg.LinAlgError:
         raise FitError(f"the parameters' information matrix is not finite where the fit ended; {_CHECK}") from None
     fitted = with_estimates(params, x, cov, lo, hi, warnings)

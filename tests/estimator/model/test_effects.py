@@ -258,3 +258,33 @@ def test_the_gyro_tilt_reads_the_roll_rate_into_the_lateral_rates():
     ideal, _, _ = simulated((), {}, duration=0.2)
     assert np.allclose(data.y[:, 0] - ideal.y[:, 0], 0.01 * sim.p, rtol=1e-6, atol=1e-9)
     assert np.allclose(data.y[:, 1] - ideal.y[:, 1], -0.008 * sim.p, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", catalog.names())
+def test_unchart_undoes_the_chart_at_the_test_values(name):
+    # the screen steps in an effect's local coordinates and hands a refit their parameters back
+    cls = catalog.REGISTRY[name]
+    values = {p.name: TRUE_VALUES[name][p.name] for p in cls.parameters}
+    back = cls.unchart(cls.chart(values))
+    assert back.keys() == values.keys()
+    for k, v in values.items():
+        assert back[k] == pytest.approx(v, rel=1e-12, abs=1e-15), k
+
+
+def test_an_instrument_without_a_second_order_term_has_no_parameters_in_the_chart():
+    cls = catalog.REGISTRY["gyro_dynamics"]
+    assert cls.unchart((0.01, 0.0)) is None and cls.unchart((0.01, -1e-6)) is None
+
+
+def test_the_nonlinear_path_started_from_the_linear_models_states_ends_on_the_same_outputs():
+    # the screen and the candidates' refits hand the current (linear) model's states, on the data's
+    # grid, to the nonlinear path: a start, not an answer
+    data, _, true = simulated(("cubic_stiffness",), TRUE_VALUES["cubic_stiffness"], duration=0.2)
+    model = Model(("cubic_stiffness",))
+    ps = at_truth(model, true)
+    linear = predict(Model(()), at_truth(Model(()), true), data, jacobian=False)
+    assert linear.states.shape[0] == data.n
+    cold = predict(model, ps, data)
+    warm = predict(model, ps, data, guess=linear.states)
+    np.testing.assert_allclose(warm.y, cold.y, rtol=0, atol=1e-9 * np.max(np.abs(cold.y)))
+    np.testing.assert_allclose(warm.jac, cold.jac, rtol=0, atol=1e-9 * np.max(np.abs(cold.jac)))
