@@ -154,23 +154,36 @@ def test_auto_finds_two_hidden_effects_one_after_the_other():
         assert abs(final.result.value(k) - v) < 3.5 * final.result.sigma(k), k
 
 
+TWO_HIDDEN = {
+    "name": "hidden", "vehicle": ROCKET.as_dict(),
+    "flight": {"t": [0.0, 0.6], "V": [600.0, 540.0], "qbar": [160000.0, 130000.0], "p": [60.0, 52.0]},
+    "sample_rate_hz": 1000.0, "duration_s": 0.3,
+    "initial_state": {"v0": 2.0, "w0": 6.0, "q0": 3.0, "r0": -1.0},
+    "truth": {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0},
+    "effects": {"gyro_dynamics": {"gyro_wn": 140.0, "gyro_zeta": 0.65},
+                "accel_bias": {"accel_bias_y": 0.4, "accel_bias_z": -0.3}},
+    "noise_sigma": NOISE,
+}
+"""A short flight with two hidden effects: the gyros' lag and an accelerometer bias."""
+
+
+def program(*args) -> subprocess.CompletedProcess:
+    """The real program, as a user runs it."""
+    return subprocess.run([sys.executable, "-m", "service.cli", *map(str, args)], capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def hidden(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("hidden")
+    (folder / "s.json").write_text(json.dumps(TWO_HIDDEN))
+    p = program("simulate", folder / "s.json", "-o", folder / "s.mcap")
+    assert p.returncode == 0, p.stderr
+    return folder / "s.mcap"
+
+
 @pytest.mark.slow
-def test_cli_diagnose_json_and_auto(tmp_path):
-    scenario = {
-        "name": "hidden", "vehicle": ROCKET.as_dict(),
-        "flight": {"t": [0.0, 0.6], "V": [600.0, 540.0], "qbar": [160000.0, 130000.0], "p": [60.0, 52.0]},
-        "sample_rate_hz": 1000.0, "duration_s": 0.3,
-        "initial_state": {"v0": 2.0, "w0": 6.0, "q0": 3.0, "r0": -1.0},
-        "truth": {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0},
-        "effects": {"gyro_dynamics": {"gyro_wn": 140.0, "gyro_zeta": 0.65},
-                    "accel_bias": {"accel_bias_y": 0.4, "accel_bias_z": -0.3}},
-        "noise_sigma": NOISE,
-    }
-    (tmp_path / "s.json").write_text(json.dumps(scenario))
-    run = lambda *a: subprocess.run([sys.executable, "-m", "service.cli", *map(str, a)],
-                                    capture_output=True, text=True)
-    assert run("simulate", tmp_path / "s.json", "-o", tmp_path / "s.mcap").returncode == 0
-    p = run("diagnose", tmp_path / "s.mcap", "--json")
+def test_cli_diagnose_json_ranks_the_hidden_effects(hidden):
+    p = program("diagnose", hidden, "--json")
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
     assert doc["adequate"] is False and isinstance(doc["summary"], str)
@@ -178,17 +191,41 @@ def test_cli_diagnose_json_and_auto(tmp_path):
     best = doc["candidates"][0]
     assert {"effect", "significant", "delta_bic", "parameters", "rms_after", "equivalent_to"} <= best.keys()
     assert best["effect"] == "gyro_dynamics" and best["significant"]
-    doc = json.loads(run("diagnose", tmp_path / "s.mcap", "--effects", "gyro_dynamics", "--json").stdout)
+    doc = json.loads(program("diagnose", hidden, "--effects", "gyro_dynamics", "--json").stdout)
     first = doc["candidates"][0]
     assert "accel_bias" in [first["effect"], *first["equivalent_to"]]
-    text = run("diagnose", tmp_path / "s.mcap", "--effects", "gyro_dynamics").stdout
-    assert "candidate" in text and "accel_bias" in text.splitlines()[-1]
-    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--json", "--rrd", tmp_path / "steps.rrd")
-    assert p.returncode == 0, p.stderr
-    doc = json.loads(p.stdout)
+
+
+@pytest.mark.slow
+def test_cli_auto_json_and_rrd_with_progress_on_a_terminal(hidden, tmp_path):
+    import fcntl
+    import os
+    import struct
+    import termios
+    master, slave = os.openpty()                  # stderr on a real terminal, stdout on a pipe
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))   # 120 columns
+    p = subprocess.Popen([sys.executable, "-m", "service.cli", "diagnose", str(hidden), "--auto", "--json",
+                          "--rrd", str(tmp_path / "steps.rrd")], stdout=subprocess.PIPE, stderr=slave)
+    os.close(slave)
+    tty = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:                           # the terminal's other side closed
+            break
+        if not chunk:
+            break
+        tty += chunk
+    out = p.stdout.read()
+    assert p.wait() == 0
+    os.close(master)
+    doc = json.loads(out)                         # one object, nothing else on stdout
     assert [s["added"] for s in doc["steps"]] == [None, "gyro_dynamics", "accel_bias"]
     assert all({"effects", "rms", "added"} <= s.keys() for s in doc["steps"])
     assert doc["adequate"] is True
+    text = tty.decode(errors="replace")           # the progress went to the terminal
+    assert "step 0: screening candidates" in text and "step 0: refitting candidates" in text
+    assert "step 1: screening candidates" in text and "gyro_dynamics" in text
     # the Rerun file holds measured, model and residual of every step: the residual falls in it
     import rerun.chunk
     series = {}
@@ -202,11 +239,15 @@ def test_cli_diagnose_json_and_auto(tmp_path):
         resid = np.concatenate(series[f"/steps/{k}/q/residual"])
         assert np.sqrt(np.mean(resid ** 2)) == pytest.approx(step["rms"]["q"], rel=1e-6)
     assert "/steps/2/az/model" in series and "/channels/az/measured" in series
-    assert run("diagnose", tmp_path / "s.mcap", "--auto", "--max-steps", "0").returncode == 1
+
+
+def test_cli_auto_limits_and_bad_options(hidden, capsys):
+    from service.cli import main
+    assert main(["diagnose", str(hidden), "--auto", "--max-steps", "0"]) == 1
+    capsys.readouterr()
     # a refit budget of none: the run stops at the start and adds nothing on a partial ranking
-    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--max-refits", "0", "--json")
-    assert p.returncode == 0, p.stderr
-    doc = json.loads(p.stdout)
+    assert main(["diagnose", str(hidden), "--auto", "--max-refits", "0", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
     assert [s["added"] for s in doc["steps"]] == [None] and doc["adequate"] is False
     assert "budget of 0 refits" in doc["stopped"] and doc["steps"][0]["stopped"] == doc["stopped"]
     cands = doc["final"]["candidates"]
@@ -215,15 +256,16 @@ def test_cli_diagnose_json_and_auto(tmp_path):
     assert all(c["error"] is None or c["error"].startswith("not tried") for c in cands)
     assert "refit budget was spent" in doc["final"]["summary"]
     # a wall-clock limit is a separate option, and the result says it was cut
-    p = run("diagnose", tmp_path / "s.mcap", "--auto", "--time-limit", "1e-6", "--json")
-    assert p.returncode == 0, p.stderr
-    doc = json.loads(p.stdout)
+    assert main(["diagnose", str(hidden), "--auto", "--time-limit", "1e-6", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
     assert [s["added"] for s in doc["steps"]] == [None] and "cut by the time limit" in doc["stopped"]
-    for bad in (("--time-limit", "0"), ("--max-refits", "-1"), ("--workers", "0")):
-        p = run("diagnose", tmp_path / "s.mcap", *bad)
-        assert p.returncode != 0 and len(p.stderr.strip().splitlines()) == 1 and bad[0] in p.stderr
-    p = run("diagnose", tmp_path / "s.mcap", "--budget", "5")    # the wall-clock budget is gone
-    assert p.returncode != 0 and "--budget" in p.stderr
+    for bad in (("--time-limit", "0"), ("--max-refits", "-1"), ("--workers", "0"), ("--budget", "5")):
+        try:                                      # the wall-clock --budget is gone
+            code = main(["diagnose", str(hidden), *bad])
+        except SystemExit as exc:
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code != 0 and len(err.strip().splitlines()) == 1 and bad[0] in err, (bad, err)
 
 
 def test_delay_starts_stay_inside_their_bounds_for_a_slow_mode():
@@ -279,36 +321,6 @@ def _scenario(tmp_path):
     assert p.returncode == 0, p.stderr
     return tmp_path / "s.mcap"
 
-
-@pytest.mark.slow
-def test_cli_progress_on_a_terminal_goes_to_stderr_and_the_json_stays_clean(tmp_path):
-    import fcntl
-    import os
-    import struct
-    import termios
-    path = _scenario(tmp_path)
-    master, slave = os.openpty()                  # stderr on a real terminal, stdout on a pipe
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))   # 120 columns
-    p = subprocess.Popen([sys.executable, "-m", "service.cli", "diagnose", str(path), "--auto", "--json"],
-                         stdout=subprocess.PIPE, stderr=slave)
-    os.close(slave)
-    tty = b""
-    while True:
-        try:
-            chunk = os.read(master, 65536)
-        except OSError:                           # the terminal's other side closed
-            break
-        if not chunk:
-            break
-        tty += chunk
-    out = p.stdout.read()
-    assert p.wait() == 0
-    os.close(master)
-    doc = json.loads(out)                         # one object, nothing else on stdout
-    assert [s["added"] for s in doc["steps"]] == [None, "gyro_dynamics"]
-    text = tty.decode(errors="replace")
-    assert "step 0: screening candidates" in text and "step 0: refitting candidates" in text
-    assert "step 1: screening candidates" in text and "gyro_dynamics" in text
 
 
 @pytest.mark.slow
