@@ -43,8 +43,9 @@ def _running(app):
 
 @pytest.mark.slow
 def test_one_diagnosis_at_a_time_and_an_abandoned_one_is_cancelled():
-    # the base model on a flight with a gyro lag and a trim: a diagnosis of many refits, seconds long
-    with replaying() as (client, app, server):
+    # the base model on a flight with a gyro lag and a trim, 2 s windows: a diagnosis of many refits,
+    # seconds long, so that an abandoned one has far to go when its client leaves
+    with replaying(window=2.0) as (client, app, server):
         t = time.monotonic()
         whole = get(client, "/diagnosis").json()
         full = time.monotonic() - t
@@ -69,8 +70,10 @@ def test_one_diagnosis_at_a_time_and_an_abandoned_one_is_cancelled():
         with httpx.Client(base_url=client.base_url, timeout=0.3) as impatient:
             with pytest.raises(httpx.ReadTimeout):
                 impatient.get("/diagnosis")
+        left = time.monotonic()
         wait_for(lambda: _running(app) is None, timeout=full, what="the abandoned diagnosis to stop")
-        assert time.monotonic() - t < 0.6 * full, (time.monotonic() - t, full)
+        after, rest = time.monotonic() - left, full - (left - t)
+        assert after < 0.5 * rest, (after, rest)
         assert get(client, "/diagnosis", params={"max_refits": 0}).status_code == 200   # free again
 
 
