@@ -22,6 +22,9 @@ GUSTS = {"gust_sigma": 0.003, "gust_tau": 0.2}
 MODEL = ["--effects", "gyro_dynamics", "--fix", "gyro_wn=150", "--fix", "gyro_zeta=0.6"]
 
 
+pytestmark = pytest.mark.xdist_group("turbulent")    # one worker simulates the gusty flight once for all
+
+
 @pytest.fixture(scope="module")
 def turbulent(tmp_path_factory):
     """1.2 s at 1 kHz in gusts, constant conditions; the recording and its data."""

@@ -24,6 +24,7 @@ def long_flight_fit(recordings_dir):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("long_flight_fit")     # one worker fits the long flight once for both
 def test_the_long_flight_with_time_varying_conditions_is_fitted_back_to_its_truth(long_flight_fit):
     rec, r = long_flight_fit
     truth = rec.truth()
@@ -35,6 +36,7 @@ def test_the_long_flight_with_time_varying_conditions_is_fitted_back_to_its_trut
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("long_flight_fit")     # one worker fits the long flight once for both
 def test_residuals_sit_on_the_noise_floor_and_ml_weights_find_the_noise(long_flight_fit):
     rec, r = long_flight_fit
     for c, s in rec.noise().items():
