@@ -230,7 +230,6 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     pset = start.parameters
     names = pset.free_names
     P = len(names)
-    h = float(np.median(np.diff(data.t)))
     floor = channel_sigmas(data.y)
     why = unknown_kinds(process_noise)
     if why:
