@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.integrate import cumulative_trapezoid
 from scipy.optimize import least_squares
 
 from ..data import FlightData
@@ -69,10 +70,6 @@ class Epicycle:
     rms: float
 
 
-def _integral(t: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))))
-
-
 @single_blas_thread
 def epicycle(data: FlightData) -> Epicycle | None:
     """Fit the epicycle to ``data``'s rates (see the module docstring).
@@ -109,14 +106,14 @@ def epicycle(data: FlightData) -> Epicycle | None:
     s = t - middle
     span = float(t[-1] - t[0])
     veh = data.vehicle
-    roll = _integral(t, data.p)
+    roll = cumulative_trapezoid(data.p, t, initial=0.0)
     spin = np.exp(1j * roll)
     xi = (data.y[:, 0] + 1j * data.y[:, 1]) * spin
-    g = _integral(t, veh.inertia_roll * data.p / (2 * veh.inertia_lateral))
+    g = cumulative_trapezoid(veh.inertia_roll * data.p / (2 * veh.inertia_lateral), t, initial=0.0)
     g = g - np.interp(middle, t, g)
     qbar = np.maximum(data.qbar, 0.0)
     mean_qbar = float(np.mean(qbar))
-    k = _integral(t, np.sqrt(qbar / mean_qbar)) if mean_qbar > 0 else s.copy()
+    k = cumulative_trapezoid(np.sqrt(qbar / mean_qbar), t, initial=0.0) if mean_qbar > 0 else s
     k = k - np.interp(middle, t, k)
 
     trim = np.stack([spin, s / span * spin], axis=1)
@@ -137,7 +134,7 @@ def epicycle(data: FlightData) -> Epicycle | None:
     rate = MAX_DECAY_PER_SPAN / span
     bounds = ([np.pi * lo, -rate, -rate], [2 * np.pi * hi, rate, rate])
     grid = 2 * np.pi * np.geomspace(0.5 * lo, hi, SCAN)
-    scan = np.array([residual((W, 0.0, 0.0)) @ residual((W, 0.0, 0.0)) for W in grid])
+    scan = np.array([float(r @ r) for r in (residual((W, 0.0, 0.0)) for W in grid)])
     valleys = [i for i in range(SCAN) if scan[i] <= scan[max(i - 1, 0)] and scan[i] <= scan[min(i + 1, SCAN - 1)]]
     starts = [2 * np.pi * peak] + [grid[i] for i in sorted(valleys, key=lambda i: scan[i])[:STARTS]]
     best = None
