@@ -533,16 +533,18 @@ class WindowWorker:
         """Results oldest first: those whose window ends after ``since`` (s) and whose
         :attr:`~WindowResult.index` is after ``after``; at most the first ``limit`` of them
         (so a client pages forwards, each page's last index the next page's ``after``)."""
+        return self.page(since, limit, after)[0]
+
+    def page(self, since: float | None = None, limit: int | None = None,
+             after: int | None = None) -> tuple[list[WindowResult], int]:
+        """:meth:`results`, and the index of the oldest result still held, read together: the
+        worker keeps the newest ``history`` results, so those before it are gone (the number
+        fitted, when none is held)."""
         with self._cond:
+            first = self._results[0].index if self._results else self._counts["fitted"]
             out = [r for r in self._results if (since is None or r.t_end > since)
                    and (after is None or r.index > after)]
-        return out[:limit] if limit else out
-
-    def first_held(self) -> int:
-        """The index of the oldest result still held: the worker keeps the newest ``history`` of
-        them, so the results before this one are gone (the number fitted, when none is held)."""
-        with self._cond:
-            return self._results[0].index if self._results else self._counts["fitted"]
+        return (out[:limit] if limit else out), first
 
     def recent(self) -> list[WindowResult]:
         """The newest results with their fit and data (for diagnosis), oldest first."""

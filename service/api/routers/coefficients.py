@@ -36,12 +36,12 @@ def history(pipeline: Pipeline = Depends(get_pipeline),
             after: int | None = Query(None, ge=-1, description=(
                 "only results whose index is after this one: the next_after of the previous page")),
             limit: int | None = Query(None, ge=1, le=10_000, description="at most the first LIMIT results that match")):
-    first = pipeline.worker.first_held()
-    page = pipeline.worker.results(since, None if limit is None else limit + 1, after)
+    page, first = pipeline.worker.page(since, None if limit is None else limit + 1, after)
     more = limit is not None and len(page) > limit
     page = page[:limit] if limit is not None else page
     windows = [r.to_dict() for r in page]
     cursor = page[-1].index if page else (after if after is not None else -1)
-    missed = None if since is not None and after is None else max(0, first - (-1 if after is None else after) - 1)
+    wanted = 0 if after is None else after + 1          # the first index the client has not seen
+    missed = None if since is not None and after is None else max(0, first - wanted)
     return {"since": since, "after": after, "count": len(windows), "next_after": cursor, "more": more,
             "first_held": first, "missed": missed, "windows": windows}
