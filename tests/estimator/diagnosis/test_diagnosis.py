@@ -154,17 +154,17 @@ def test_auto_finds_two_hidden_effects_one_after_the_other():
         assert abs(final.result.value(k) - v) < 3.5 * final.result.sigma(k), k
 
 
-TWO_HIDDEN = {
+SHORT_FLIGHT = {
     "name": "hidden", "vehicle": ROCKET.as_dict(),
     "flight": {"t": [0.0, 0.6], "V": [600.0, 540.0], "qbar": [160000.0, 130000.0], "p": [60.0, 52.0]},
     "sample_rate_hz": 1000.0, "duration_s": 0.3,
     "initial_state": {"v0": 2.0, "w0": 6.0, "q0": 3.0, "r0": -1.0},
     "truth": {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0},
-    "effects": {"gyro_dynamics": {"gyro_wn": 140.0, "gyro_zeta": 0.65},
-                "accel_bias": {"accel_bias_y": 0.4, "accel_bias_z": -0.3}},
     "noise_sigma": NOISE,
 }
-"""A short flight with two hidden effects: the gyros' lag and an accelerometer bias."""
+"""A short flight for the CLI tests: its hidden effects are added by :func:`recorded`."""
+
+GYRO_LAG = {"gyro_dynamics": {"gyro_wn": 140.0, "gyro_zeta": 0.65}}
 
 
 def program(*args) -> subprocess.CompletedProcess:
@@ -172,13 +172,19 @@ def program(*args) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "service.cli", *map(str, args)], capture_output=True, text=True)
 
 
-@pytest.fixture(scope="module")
-def hidden(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("hidden")
-    (folder / "s.json").write_text(json.dumps(TWO_HIDDEN))
+def recorded(folder, effects):
+    """:data:`SHORT_FLIGHT` with the hidden ``effects``, simulated by ``spinfit simulate`` into ``folder``."""
+    (folder / "s.json").write_text(json.dumps({**SHORT_FLIGHT, "effects": effects}))
     p = program("simulate", folder / "s.json", "-o", folder / "s.mcap")
     assert p.returncode == 0, p.stderr
     return folder / "s.mcap"
+
+
+@pytest.fixture(scope="module")
+def hidden(tmp_path_factory):
+    """Two hidden effects: the gyros' lag and an accelerometer bias."""
+    return recorded(tmp_path_factory.mktemp("hidden"),
+                    {**GYRO_LAG, "accel_bias": {"accel_bias_y": 0.4, "accel_bias_z": -0.3}})
 
 
 @pytest.mark.slow
@@ -305,29 +311,9 @@ def test_between_equivalent_explanations_the_fewest_and_least_flexible_parameter
     assert choose([cand("trim", 4), cand("gyro_bias", 2)]).effect == "gyro_bias"
 
 
-def _scenario(tmp_path):
-    scenario = {
-        "name": "hidden", "vehicle": ROCKET.as_dict(),
-        "flight": {"t": [0.0, 0.6], "V": [600.0, 540.0], "qbar": [160000.0, 130000.0], "p": [60.0, 52.0]},
-        "sample_rate_hz": 1000.0, "duration_s": 0.3,
-        "initial_state": {"v0": 2.0, "w0": 6.0, "q0": 3.0, "r0": -1.0},
-        "truth": {"Cza": -4.0, "Cma": -8.0, "Cmq": -20.0},
-        "effects": {"gyro_dynamics": {"gyro_wn": 140.0, "gyro_zeta": 0.65}},
-        "noise_sigma": NOISE,
-    }
-    (tmp_path / "s.json").write_text(json.dumps(scenario))
-    p = subprocess.run([sys.executable, "-m", "service.cli", "simulate", str(tmp_path / "s.json"), "-o",
-                        str(tmp_path / "s.mcap")], capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
-    return tmp_path / "s.mcap"
-
-
-
 @pytest.mark.slow
 def test_cli_auto_ends_with_the_final_models_fit_and_shows_no_bar_off_a_terminal(tmp_path):
-    path = _scenario(tmp_path)
-    p = subprocess.run([sys.executable, "-m", "service.cli", "diagnose", str(path), "--auto"],
-                       capture_output=True, text=True)
+    p = program("diagnose", recorded(tmp_path, GYRO_LAG), "--auto")
     assert p.returncode == 0, p.stderr
     assert "screening" not in p.stderr and "refitting" not in p.stderr
     tail = p.stdout.split("the final model's fit:\n")[1].splitlines()
