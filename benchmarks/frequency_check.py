@@ -32,21 +32,14 @@ from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
 
 from estimator.windows.epicycle import epicycle  # noqa: E402
+from filter_error_real import FLIGHTS, REAL  # noqa: E402
 from replay import read_recording  # noqa: E402
 from service.cli import main  # noqa: E402
 
-REAL = Path(os.environ.get("SPINFIT_REAL_DIR", "/work/shared/real"))
-FLIGHTS = {   # the real-flight tests' logs, presets, assumed vehicles and coasts (tests/service/test_real_flights.py)
-    "irec": {"files": ["issuiuc-irec2023/irec_2023_easymega.csv"], "args": ["--preset", "altos"],
-             "span": ["--end", "34"],
-             "vehicle": {"mass": 30.0, "inertia_lateral": 30.0, "inertia_roll": 0.17, "diameter": 0.157,
-                         "ref_area": 0.019359279329255}},
-    "psas": {"files": ["psas-launch12/L12_adis16405_819Hz_decoded.csv",
-                       "psas-launch12/2015-07-19_ARTS2_Flight_Data_Interpreted_Data.csv"],
-             "args": ["--preset", "psas-adis16405", "--site-elevation", "1389"], "span": ["--start", "8", "--end", "24"],
-             "vehicle": {"mass": 27.0, "inertia_lateral": 24.0, "inertia_roll": 0.12, "diameter": 0.14,
-                         "ref_area": 0.015393804002589986}},
-}
+SPANS = {"irec": ["--end", "34"], "psas": ["--start", "8", "--end", "24"]}
+"""The real-flight tests' coasts (tests/service/test_real_flights.py); the logs, presets and assumed
+vehicles are filter_error_real.py's."""
+
 HISTORY = ["--window", "2", "--step", "2", "--effects", "gyro_bias,accel_bias", "--fix", "Cmq=-1000", "--json"]
 
 
@@ -69,7 +62,7 @@ def run(name: str, workers: int) -> None:
             raise SystemExit(f"spinfit import csv failed on {name} ({code})")
         for label, extra in (("2 s windows", []), ("--cycles 2", ["--cycles", "2"])):
             t0 = time.perf_counter()
-            code, out = quiet(["history", rec, *HISTORY, *f["span"], *extra, "--workers", str(workers)])
+            code, out = quiet(["history", rec, *HISTORY, *SPANS[name], *extra, "--workers", str(workers)])
             wall = time.perf_counter() - t0
             if code != 0:
                 raise SystemExit(f"spinfit history failed on {name} ({code})")
@@ -83,7 +76,7 @@ def run(name: str, workers: int) -> None:
                   f"{wall:.1f} s wall on {workers} worker(s)")
             print("    |f_alpha / f_measured - 1| sorted: " + ", ".join(f"{x:.3f}" for x in off))
             print("    windows (s): " + ", ".join(f"{w['start']:.2f}-{w['end']:.2f}" for w in windows))
-        envelope(read_recording(rec), f["span"])
+        envelope(read_recording(rec), SPANS[name])
 
 
 def envelope(rec, span) -> None:
