@@ -255,6 +255,9 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
     if measurement_floor > 0:
         lo[P + 3:] = np.log((measurement_floor * floor) ** 2)
     u = np.where(logs, np.log(np.where(logs, x, 1.0)), x)
+    # at a bound within rounding: an output-error fit may end a last bit inside one (999.9999999999999
+    # for a bound of 1000), where a step pushing out would be cut back to nothing, step after step
+    edge = 1e-10 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
 
     def evaluate(v, jacobian=True) -> Innovations | None:
         xv = natural(v)
@@ -285,7 +288,7 @@ def fit_filter_error(start: FitResult, data: FlightData, *, max_iterations: int 
             step = np.zeros(u.size)
             A = F[np.ix_(free, free)]
             step[free] = -information_inverse(A + damping * np.diag(np.diag(A)))[0] @ g[free]
-            out = ((u + step < lo) & (u <= lo) | (u + step > hi) & (u >= hi)) & free
+            out = ((u + step < lo) & (u <= lo + edge) | (u + step > hi) & (u >= hi - edge)) & free
             if not out.any():
                 break
             free &= ~out
