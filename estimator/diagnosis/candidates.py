@@ -403,14 +403,23 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
         k = len(cls.parameters)
         s = screens.get(e)
         if e in results and isinstance(results[e], FitResult):
-            out.append(_scored(base, results[e], e, fast_omega, s))
+            out.append(scored(base, results[e], e, fast_omega, s))
         elif e in results or e in errors:
             error = results[e] if e in results else errors[e]
             out.append(Candidate(e, None, 0.0, k, 1.0, float("inf"), False, error=error, screen=s))
         else:                                   # screened out: the screen's figures stand
             out.append(Candidate(e, None, s.lr, k, float(stats.chi2.sf(s.lr, k)), s.delta_bic, False,
                                  n_eff=s.n_eff, explained=s.explained, screen=s, unidentified=s.unidentified))
-    out.sort(key=lambda c: (c.error is not None, not c.significant, misfit_after(c), c.dof, names.index(c.effect)))
+    return ranked(out)
+
+
+def ranked(cands) -> tuple[Candidate, ...]:
+    """``cands`` in the ranking's order (those with an error last, then the significant ones
+    first, each by :func:`misfit_after`, then fewer parameters, then the catalog's order), the
+    equivalent ones linked."""
+    names = catalog.names()
+    out = sorted(cands, key=lambda c: (c.error is not None, not c.significant, misfit_after(c), c.dof,
+                                       names.index(c.effect)))
     return _with_equivalence(out)
 
 
@@ -424,7 +433,7 @@ def misfit_after(candidate: Candidate) -> float:
     return float(sum(math.log(max(v, 1e-300)) for v in rms.values())) if rms else float("inf")
 
 
-def _scored(base: FitResult, r: FitResult, effect: str, fast_omega: float, s: Screen | None) -> Candidate:
+def scored(base: FitResult, r: FitResult, effect: str, fast_omega: float, s: Screen | None) -> Candidate:
     """A refitted candidate, scored against the current fit."""
     cls = catalog.REGISTRY[effect]
     k = len(cls.parameters)

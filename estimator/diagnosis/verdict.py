@@ -24,6 +24,7 @@ from ..model.model import Model
 from ..model.parameters import ParameterSet
 from ..prediction.filter import applies
 from ..threads import single_blas_thread
+from .afresh import afresh
 from .candidates import TIME_CUT, Candidate, rank, unidentified, untried
 from .process_noise import ProcessNoiseCheck, check_process_noise
 from .residuals import ResidualAnalysis, analyse
@@ -333,7 +334,9 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     """Diagnose ``model`` on ``data``.
 
     Every missing candidate is screened by a score test at the fit's solution and the
-    promising ones are refitted (:func:`estimator.diagnosis.candidates.rank`).  The result
+    promising ones are refitted (:func:`estimator.diagnosis.candidates.rank`); where the fit
+    has no mode at the measured oscillation, every candidate is also fitted from the frequency
+    start (:mod:`estimator.diagnosis.afresh`).  The result
     depends on the data alone: not on the machine, its load or the order the refits finish in.
 
     Parameters
@@ -405,6 +408,7 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     deadline = None if time_limit is None else time.monotonic() + time_limit
     cands = rank(model, data, result, fast, effects=candidates, lags=lags, screening=screening,
                  max_refits=max_refits, deadline=deadline, progress=progress, executor=executor, step=step)
+    cands = afresh(model, data, result, cands, fast, executor, deadline)
     unid = unidentified(result)
     warnings = list(result.warnings)
     missed = missed_oscillation(result, data)     # also for fits made without fit()'s checks

@@ -291,13 +291,16 @@ def nonrolling_frequency(data: FlightData) -> float | None:
 
 
 def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:
-    """``Cma`` from the dominant oscillation of the rates, and a state at rest.
+    """``Cma`` from the dominant oscillation of the rates, a state at rest, and the pitch damping
+    ``Cmq`` at its declared default.
 
     In body axes rolling at ``p`` the complex rate ``q + i r`` oscillates at
     ``f_body``; the vehicle's own (non-rolling) frequency is
     ``f = |f_body + p / 2 pi|`` (:func:`nonrolling_frequency`), and for a slender vehicle
     (``Ix << I``) ``qbar S d Cma / I = -(2 pi f)^2``.  Robust where the differentiated
-    rates are swamped by vibration (equation error then fails).
+    rates are swamped by vibration (equation error then fails, and its damping with it: a
+    guess of ``Cmq`` tens of times the catalog's, kept beside this ``Cma``, damps the oscillation
+    away before the first step and the fit collapses from here too).
     """
     f_nr = nonrolling_frequency(data)
     if f_nr is None or f_nr <= 1.0 / (data.n * float(np.median(np.diff(data.t)))):
@@ -309,6 +312,8 @@ def frequency_guess(data: FlightData, params: ParameterSet) -> dict[str, float]:
     lo, hi = params["Cma"].declaration.bounds if "Cma" in params else (-np.inf, np.inf)
     if lo < cma < hi:
         out["Cma"] = float(cma)
+    if "Cmq" in params:
+        out["Cmq"] = float(params["Cmq"].declaration.default)
     return out
 
 

@@ -68,6 +68,16 @@ def test_the_irec_log_imports_with_its_preset_and_every_coast_window_is_fitted(t
     windows = json.loads(capsys.readouterr().out)["windows"]
     assert len(windows) == 14
     check_history(windows)
+    # the base model parks a mode at zero frequency to imitate the rate offsets and misses the
+    # oscillation; diagnosed afresh, auto finds the accelerometer's radius and an offset of the
+    # rates, and ends with a mode at the measured oscillation
+    assert main(["diagnose", str(path), "--start", "24", "--end", "26", "--auto", "--json"]) == 0
+    steps = json.loads(capsys.readouterr().out)["steps"]
+    added = [s["added"] for s in steps[1:]]
+    assert added[0] == "accel_radial_offset" and {"gyro_tilt", "gyro_bias"} & set(added[1:]), added
+    rates = [s["rms"]["q"] + s["rms"]["r"] for s in steps]
+    assert rates[-1] < 0.5 * rates[1]
+    assert "no mode of the fitted vehicle" not in steps[-1]["summary"]
 
 
 def test_the_psas_logs_import_with_their_preset_and_the_coast_windows_are_fitted(tmp_path, capsys):
