@@ -20,7 +20,8 @@ physics checks: the stiffness ``M_alpha / qbar`` and the weathercock
 frequency against dynamic pressure, the axis handedness (the mirror image
 fitted too), the IREC offsets against the spin rate; the same recording
 from a foreign MCAP writer; and the ``spinfit`` CLI on the converted files.
-See ``docs/real-flights.md`` for what was found.
+Its figures are in ``benchmarks/README.md``, section 12; ``docs/real-flights.md`` is the
+user's guide to the same logs.
 
 Run: ``python benchmarks/real_flights.py [--flight psas|irec|all] [--quick]
 [--max-steps 4] [--budget 90] [--uncapped] [--workers 2] [--no-cli]

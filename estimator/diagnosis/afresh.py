@@ -46,14 +46,18 @@ SHAPING = (Stage.DYNAMICS, Stage.DELAY)
 @single_blas_thread
 def fresh_fit(model: Model, data: FlightData, base: FitResult, effect: str,
               rival: FitResult | None = None) -> FitResult | None:
-    """``model`` with ``effect`` fitted from the frequency start (:func:`frequency_guess` for the
-    free values the user did not give, the current fit's for the others), as a candidate's refit
-    is fitted (Gauss-Newton steps first, no coloured covariance): a short fit first, at the current
-    fit's noise levels, then to convergence where it beats ``rival`` (the candidate's warm refit).
-    None where it cannot be fitted, does not converge, or does not beat ``rival``."""
+    """``model`` with ``effect`` fitted from the frequency start, as a candidate's refit is
+    fitted (Gauss-Newton steps first, no coloured covariance).
+
+    The start is :func:`frequency_guess` for the free values (those the user gave too: this start
+    is only an alternative to the warm refit, kept where it fits better) and the current fit's
+    values for the others.  A short fit at the current fit's noise levels comes first, then the
+    fit to convergence where it beats ``rival`` (the candidate's warm refit).  None where it
+    cannot be fitted, does not converge, or does not beat ``rival``.
+    """
     bigger = model.with_effect(effect)
     params = parameters_for(bigger, base.parameters)
-    guess = {k: v for k, v in frequency_guess(data, params).items() if k in params.free_names and not params[k].given}
+    guess = {k: v for k, v in frequency_guess(data, params).items() if k in params.free_names}
     if "Cma" not in guess:
         return None
     sigma = [c.sigma for c in base.channels.values()]
