@@ -5,7 +5,8 @@ skipped), warm-started along the flight by :class:`~estimator.windows.WindowFitt
 Each window reports its conditions (Mach number from the standard atmosphere at the
 density ``2 qbar / V^2``), the fitted parameters with their sigmas, what the data
 identify whatever the vehicle's inertia (``M_alpha = qbar S d Cma / I``, ``M_q``,
-``Z_alpha``, the weathercock frequency ``f_alpha = sqrt(-M_alpha) / 2 pi``), the
+``Z_alpha``, the weathercock mode's net decay rate, the weathercock frequency
+``f_alpha = sqrt(-M_alpha) / 2 pi``), the
 frequency measured in the rates (:func:`~estimator.fitting.start.nonrolling_frequency`)
 and what is wrong with it (:func:`plausibility`).
 """
@@ -33,6 +34,10 @@ FREQUENCY_MISMATCH = 0.15
 """A window whose fitted ``f_alpha`` is further than this fraction from the measured frequency
 warns: its static moment does not make the oscillation the rates show."""
 
+UNDAMPED_SIGMAS = 2.0
+"""A mode whose net decay rate is within this many of its sigmas of zero keeps its amplitude:
+neither damped nor growing (dimensionless)."""
+
 DAMPING = ("Cmq", "Cnr")
 TRIM = ("Cy0", "Cz0", "Cm0", "Cn0")
 
@@ -53,7 +58,8 @@ class HistoryWindow:
     parameters : dict
         Free parameter -> ``(value, sigma, coloured sigma)``.
     derivatives : dict
-        ``M_alpha`` (1/s^2), ``M_q`` (1/s), ``Z_alpha`` (m/s^2 per rad), each ``(value, sigma)``.
+        ``M_alpha`` (1/s^2), ``M_q`` (1/s), ``Z_alpha`` (m/s^2 per rad) and ``decay`` (1/s,
+        :func:`mode_decay`), each ``(value, sigma)``.
     f_alpha_hz : float or None
         ``sqrt(-M_alpha) / 2 pi``; None for a static moment that is not stable.
     f_measured_hz : float or None
@@ -128,16 +134,63 @@ def derivatives(result: FitResult, data: FlightData) -> dict:
         if name in result.parameters:
             s = result.sigma(name)
             out[what] = (k * result.value(name), None if s is None else abs(k) * s)
+    decay = mode_decay(result, data)
+    if decay is not None:
+        out["decay"] = decay
     return out
 
 
-def plausibility(result: FitResult, f_alpha: float | None, f_measured: float | None) -> list[str]:
+def mode_decay(result: FitResult, data: FlightData) -> tuple[float, float | None] | None:
+    """The weathercock mode's net decay rate at the span's mean conditions, with its sigma.
+
+    ``-(M_q + Z_alpha / V) / 2`` (1/s; positive: the oscillation dies away, as
+    ``exp(-decay t)``): half the trace of the pitch plane's ``[alpha, q]`` system, the mean
+    decay rate of the epicycle's two arms whatever the spin.  The lift's share, ``-Z_alpha / (2 V)``,
+    is held by the accelerometers; ``M_q`` makes up the rest, so a damping derivative fitted
+    positive may still leave the mode damped, and one that only cancels the lift's share says
+    that the motion keeps its amplitude: a sustained oscillation, which no window fit can split
+    into damping and what feeds it.  The sigma is that of the fit's covariance of ``Cmq`` and
+    ``Cza``.
+
+    Parameters
+    ----------
+    result : FitResult
+    data : FlightData
+
+    Returns
+    -------
+    (float, float or None) or None
+        None where the model has no ``Cmq`` or ``Cza``.
+    """
+    if "Cmq" not in result.parameters or "Cza" not in result.parameters:
+        return None
+    veh = data.vehicle
+    qbar, V = float(np.mean(data.qbar)), float(np.mean(data.V))
+    k = {"Cmq": -qbar * veh.ref_area * veh.diameter ** 2 / (4 * V * veh.inertia_lateral),
+         "Cza": -qbar * veh.ref_area / (2 * veh.mass * V)}
+    value = sum(k[n] * result.value(n) for n in k)
+    free = result.free_names
+    at = [free.index(n) for n in k if n in free]
+    g = np.array([k[n] for n in k if n in free])
+    if not at:
+        return value, 0.0
+    cov = result.covariance[np.ix_(at, at)]
+    var = float(g @ cov @ g)
+    return value, math.sqrt(var) if math.isfinite(var) and var >= 0 else None
+
+
+def plausibility(result: FitResult, f_alpha: float | None, f_measured: float | None,
+                 decay: tuple[float, float | None] | None = None) -> list[str]:
     """What is physically wrong with a window's aerodynamic parameters.
 
     A damping derivative or a trim coefficient at its bound (the data did not hold it:
-    the fit ran into the limit), a positive damping derivative (the motion would grow), a
+    the fit ran into the limit), a positive damping derivative, a
     static moment that is not stable, and a static moment whose frequency ``f_alpha`` is
-    further than :data:`FREQUENCY_MISMATCH` from the measured one.
+    further than :data:`FREQUENCY_MISMATCH` from the measured one.  A damping derivative's
+    warning says what the mode's net decay is, where it is given: the motion grows only where
+    that is negative, and where it is within :data:`UNDAMPED_SIGMAS` sigma of zero the
+    oscillation keeps its amplitude: the window cannot tell the vehicle's damping from what
+    sustains the motion.
 
     Parameters
     ----------
@@ -146,12 +199,21 @@ def plausibility(result: FitResult, f_alpha: float | None, f_measured: float | N
         ``sqrt(-M_alpha) / 2 pi`` (Hz).
     f_measured : float or None
         The rates' measured frequency (Hz).
+    decay : (float, float or None), optional
+        The weathercock mode's net decay rate and its sigma (1/s, :func:`mode_decay`).
 
     Returns
     -------
     list of str
     """
     out = []
+    if decay is not None:
+        d, s = decay
+        sustained = abs(d) <= UNDAMPED_SIGMAS * (s or 0.0)
+        net = (f"the weathercock mode's net decay -(M_q + Z_alpha/V)/2 is {d:+.3g}"
+               + (f" ± {s:.2g}" if s is not None else "") + " 1/s"
+               + (": the oscillation keeps its amplitude, and the window cannot tell its damping from what "
+                  "sustains it" if sustained else ""))
     free = set(result.free_names)
     for n in DAMPING + TRIM:
         if n in free:
@@ -159,10 +221,15 @@ def plausibility(result: FitResult, f_alpha: float | None, f_measured: float | N
             v = result.value(n)
             if abs(v - lo) <= 1e-6 * max(1.0, abs(lo)) or abs(v - hi) <= 1e-6 * max(1.0, abs(hi)):
                 what = "damping derivative" if n in DAMPING else "trim coefficient"
-                out.append(f"{what} {n} = {v:.4g} at its bound: the data do not hold it (fix it, or add the "
-                           "effect that explains the motion)")
+                text = (f"{what} {n} = {v:.4g} at its bound: the data do not hold it (fix it, or add the "
+                        "effect that explains the motion)")
+                out.append(text + (f"; {net}" if n in DAMPING and decay is not None else ""))
             elif n in DAMPING and v > 0:
-                out.append(f"damping derivative {n} = {v:.4g} > 0: the motion would grow")
+                if decay is None:
+                    out.append(f"damping derivative {n} = {v:.4g} > 0: the motion would grow")
+                else:
+                    out.append(f"damping derivative {n} = {v:.4g} > 0: "
+                               + ("the motion would grow; " if d < 0 and not sustained else "") + net)
     if "Cma" in free and result.value("Cma") >= 0:
         out.append(f"Cma = {result.value('Cma'):.4g}: not statically stable")
     if f_alpha is not None and f_measured is not None and \
@@ -205,7 +272,7 @@ def summarise(result: FitResult, data: FlightData, start_kind: str = "cold", sec
     notes = [w for w in result.warnings if w.startswith(CAVEATS)]
     if not result.converged:
         faults.insert(0, f"not converged: {result.message}")
-    faults += [w for w in plausibility(result, f_alpha, f_meas) if w not in faults]
+    faults += [w for w in plausibility(result, f_alpha, f_meas, deriv.get("decay")) if w not in faults]
     return HistoryWindow(float(data.t[0]), float(data.t[-1]), m, qbar, V, float(np.mean(data.p)), params, deriv,
                          f_alpha, f_meas, result.converged, tuple(faults), tuple(notes), start_kind, seconds)
 
@@ -330,4 +397,4 @@ def windows_in(data: FlightData, window: float, step: float) -> int:
 
 
 __all__ = ["HistoryWindow", "history", "coast_windows", "lengthened", "summarise", "plausibility", "derivatives", "windows_in",
-           "FREQUENCY_MISMATCH"]
+           "mode_decay", "FREQUENCY_MISMATCH", "UNDAMPED_SIGMAS"]
