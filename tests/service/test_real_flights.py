@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from estimator.windows.along import FREQUENCY_MISMATCH
+from estimator.windows.along import FREQUENCY_MISMATCH, UNDAMPED_SIGMAS
 from service.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -78,3 +78,27 @@ def test_the_psas_logs_import_with_their_preset_and_the_coast_windows_are_fitted
     windows = json.loads(capsys.readouterr().out)["windows"]
     assert len(windows) == 8
     check_history(windows)
+
+
+def test_psas_s_sustained_swing_is_named_so_by_filter_error(tmp_path, capsys):
+    """Issue 21: from 14 s PSAS's swing keeps its amplitude.  Filter error runs ``Cmq`` positive
+    there (it cancels the lift's damping); each such window's warning gives the mode's net decay,
+    which is within ``UNDAMPED_SIGMAS`` of zero, and does not say the motion would grow: the lift
+    still damps it at ``Cmq`` = +1000."""
+    need(PSAS)
+    vehicle = tmp_path / "psas.json"
+    vehicle.write_text(json.dumps(VEHICLES["psas"]))
+    path = tmp_path / "psas8.mcap"
+    assert main(["import", "csv", *map(str, PSAS), "--preset", "psas-adis16405", "--site-elevation", "1389",
+                 "--decimate", "8", "--vehicle", str(vehicle), "-o", str(path)]) == 0
+    capsys.readouterr()
+    assert main(["history", str(path), "--window", "2", "--step", "2", "--effects", "gyro_bias,accel_bias",
+                 "--method", "filter-error", "--start", "16", "--end", "22", "--json"]) == 0
+    windows = json.loads(capsys.readouterr().out)["windows"]
+    assert len(windows) == 3
+    for w in windows:
+        assert w["parameters"]["Cmq"]["value"] > 0, w["start"]
+        decay = w["derivatives"]["decay"]
+        assert abs(decay["value"]) <= UNDAMPED_SIGMAS * decay["sigma"], (w["start"], decay)
+        (text,) = [x for x in w["warnings"] if x.startswith("damping derivative Cmq")]
+        assert "keeps its amplitude" in text and "would grow" not in text, text
