@@ -18,7 +18,6 @@ cold start their fits cost tens of the others' (a delay's 10-20 s on 200 samples
 the response the model has: neither imitates an offset.
 """
 
-
 from __future__ import annotations
 
 import time
@@ -38,6 +37,7 @@ from ..model.effects.base import Stage
 from ..model.model import Model
 from ..threads import single_blas_thread
 from .candidates import TIME_CUT, Candidate, ranked, scored, untried
+from .progress import Progress
 
 SHAPING = (Stage.DYNAMICS, Stage.DELAY)
 """The stages of the candidates that shape the response (left out here)."""
@@ -76,8 +76,8 @@ def fresh_fit(model: Model, data: FlightData, base: FitResult, effect: str,
 
 
 def afresh(model: Model, data: FlightData, base: FitResult, cands: tuple[Candidate, ...],
-           fast_omega: float, executor: Executor | None = None,
-           deadline: float | None = None) -> tuple[Candidate, ...]:
+           fast_omega: float, executor: Executor | None = None, deadline: float | None = None,
+           progress=None, step: int | None = None) -> tuple[Candidate, ...]:
     """``cands`` as :func:`~estimator.diagnosis.candidates.rank` gave them, each replaced by its
     fit from the frequency start where that fit has the higher likelihood (than its refit, or
     than the current fit where the screen turned it away), then ranked again;
@@ -86,7 +86,9 @@ def afresh(model: Model, data: FlightData, base: FitResult, cands: tuple[Candida
     Candidates left untried by a budget or a time limit stay untried; those whose fit from the
     frequency start is not done by ``deadline`` (``time.monotonic()``) become untried, with the
     error :data:`~estimator.diagnosis.candidates.TIME_CUT`.  ``executor`` runs the fits (a
-    process pool runs them in parallel); the result does not depend on it.
+    process pool runs them in parallel); the result does not depend on it.  ``progress`` is
+    called with a :class:`~estimator.diagnosis.progress.Progress` (task ``"afresh"``) after each
+    fit, ``step`` the :func:`estimator.auto` step it belongs to.
     """
     if not missed_oscillation(base, data):
         return cands
@@ -99,12 +101,16 @@ def afresh(model: Model, data: FlightData, base: FitResult, cands: tuple[Candida
             if deadline is not None and time.monotonic() > deadline:
                 break
             fresh[c.effect] = fresh_fit(*job)
+            if progress is not None:
+                progress(Progress("afresh", len(fresh), len(todo), c.effect, step))
     else:
         futures = [executor.submit(fresh_fit, *job) for job in jobs]
         try:
             for c, f in zip(todo, futures):
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
                 fresh[c.effect] = f.result(timeout=left)
+                if progress is not None:
+                    progress(Progress("afresh", len(fresh), len(todo), c.effect, step))
         except FuturesTimeout:
             pass
         finally:

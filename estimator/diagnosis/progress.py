@@ -17,7 +17,9 @@ class Progress:
     ----------
     task : str
         ``"screen"`` (the score test of a candidate), ``"refit"`` (a candidate's
-        refit) or ``"step"`` (a model of :func:`estimator.auto` diagnosed).
+        refit), ``"afresh"`` (a candidate fitted from the measured frequency, where the fit
+        missed the oscillation: :mod:`estimator.diagnosis.afresh`) or ``"step"`` (a model of
+        :func:`estimator.auto` diagnosed).
     done : int
         Units of the task done so far, this one included.
     total : int

@@ -408,7 +408,7 @@ def diagnose(model: Model, data: FlightData, params: ParameterSet | None = None,
     deadline = None if time_limit is None else time.monotonic() + time_limit
     cands = rank(model, data, result, fast, effects=candidates, lags=lags, screening=screening,
                  max_refits=max_refits, deadline=deadline, progress=progress, executor=executor, step=step)
-    cands = afresh(model, data, result, cands, fast, executor, deadline)
+    cands = afresh(model, data, result, cands, fast, executor, deadline, progress, step)
     unid = unidentified(result)
     warnings = list(result.warnings)
     missed = missed_oscillation(result, data)     # also for fits made without fit()'s checks

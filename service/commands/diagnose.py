@@ -62,6 +62,11 @@ def refit_pool(workers: int):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+TASKS = {"screen": "screening candidates", "refit": "refitting candidates",
+         "afresh": "refitting candidates from the measured frequency"}
+"""What the bar says for each :attr:`estimator.Progress.task`."""
+
+
 class Bar:
     """A ``tqdm`` progress bar on stderr fed by :class:`estimator.Progress` reports; shown only
     when stderr is a terminal.  :meth:`write` prints a line on stdout above the bar."""
@@ -82,8 +87,7 @@ class Bar:
             self.key = key
             self.bar.reset(total=p.total)
             where = f"step {p.step}: " if self.steps and p.step is not None else ""
-            self.bar.set_description_str(f"{where}{'screening' if p.task == 'screen' else 'refitting'} "
-                                         "candidates", refresh=False)
+            self.bar.set_description_str(f"{where}{TASKS.get(p.task, p.task)}", refresh=False)
         self.bar.n = p.done
         self.bar.set_postfix_str(p.item, refresh=False)
         self.bar.refresh()

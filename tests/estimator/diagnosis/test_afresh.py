@@ -40,8 +40,13 @@ def test_the_base_fit_misses_the_oscillation_and_the_warm_refits_keep_its_stiffn
 @pytest.mark.xdist_group("afresh")
 def test_fitted_afresh_the_offsets_are_found_at_the_true_stiffness(collapsed):
     model, data, true, base = collapsed
-    d = diagnose(model, data, result=base)
+    seen = []
+    d = diagnose(model, data, result=base, progress=seen.append)
     assert d.best.effect == "gyro_bias" and d.best.significant
+    fresh = [p for p in seen if p.task == "afresh"]          # what a progress bar shows meanwhile
+    assert fresh and [p.done for p in fresh] == list(range(1, fresh[0].total + 1))
+    assert {"gyro_bias", "gyro_tilt"} <= {p.item for p in fresh}
+    assert not {"gyro_dynamics", "gyro_delay", "cubic_stiffness"} & {p.item for p in fresh}
     found = {c.effect: c for c in d.candidates}
     for effect in ("gyro_bias", "gyro_tilt"):
         r = found[effect].result
