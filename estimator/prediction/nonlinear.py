@@ -132,10 +132,11 @@ def predict_nonlinear(model, pset, data, theta, jacobian, guess=None):
     if guess is not None and guess.shape[0] != fine.n:
         guess = None
     z = trajectory(model, pset, fine, theta, guess)
-    quasi = propagate_linear(model, pset, fine, theta, jacobian, x_ref=z[:, :4])
     y = _outputs(model, pset, fine, theta, z)[::m]
-    jac = None if quasi.jac is None else quasi.jac[::m]
-    return Prediction(y, jac, quasi.names, z)
+    if not jacobian:            # the outputs are the trajectory's: the linearisation is for the Jacobian
+        return Prediction(y, None, pset.free_names, z)
+    quasi = propagate_linear(model, pset, fine, theta, jacobian, x_ref=z[:, :4])
+    return Prediction(y, quasi.jac[::m], quasi.names, z)
 
 
 def _outputs(model, pset, data, theta, z):
