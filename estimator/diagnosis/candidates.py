@@ -341,7 +341,10 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
 
     Every candidate is screened first (:mod:`.screen`, a score test at the current
     solution); those that pass are refitted (:func:`try_effect`), in the order of what the
-    screen says they explain, most first.
+    screen says they explain, most first.  With an ``executor`` and no ``max_refits`` (every
+    candidate that passes is refitted, whatever the others' screens say) each refit is
+    submitted as soon as its screen passes, the long ones (:func:`long_refit`) screened first,
+    so that the workers refit while the screens go on; the results are the same.
 
     Parameters
     ----------
@@ -377,26 +380,47 @@ def rank(model: Model, data: FlightData, base: FitResult, fast_omega: float,
     screens: dict[str, Screen | None] = {}
     errors: dict[str, str] = {}
     sens = base_sensitivities(model, data, base)
-    for k, e in enumerate(effects):
-        if deadline is not None and time.monotonic() > deadline:
-            errors[e] = TIME_CUT
-            continue
-        try:
-            screens[e] = screen(model, data, base, e, fast_omega, sens)
-        except SpinfitError:
-            screens[e] = None                   # no verdict from the screen: refit it
-        if progress is not None:
-            progress(Progress("screen", k + 1, len(effects), e, step))
-    wanted = [e for e in effects if e in screens and (not screening or screens[e] is None or screens[e].passed)]
-    wanted.sort(key=lambda e: (screens[e] is not None, -(screens[e].explained if screens[e] else 0.0),
-                               names.index(e)))
-    if max_refits is not None:
-        for e in wanted[max_refits:]:
-            errors[e] = refits_spent(max_refits)
-        wanted = wanted[:max_refits]
-    jobs = [(model, data, replace(base, handoff=None), e, fast_omega, (lags or {}).get(catalog.REGISTRY[e].group),
-             screens[e], sens.states) for e in wanted]
-    results = _run(jobs, wanted, executor, deadline, progress, step)
+    current = replace(base, handoff=None)       # what a worker needs of the current fit
+
+    def job(e):
+        return (model, data, current, e, fast_omega, (lags or {}).get(catalog.REGISTRY[e].group), screens[e],
+                sens.states)
+
+    def passes(e):
+        return e in screens and (not screening or screens[e] is None or screens[e].passed)
+
+    # with workers and no budget every candidate that passes is refitted, whatever the others'
+    # screens say: its refit starts as soon as its screen passes, the long ones screened first
+    overlap = executor is not None and max_refits is None
+    order = sorted(effects, key=lambda e: not long_refit(model, e)) if overlap else effects
+    futures: dict = {}
+    try:
+        for k, e in enumerate(order):
+            if deadline is not None and time.monotonic() > deadline:
+                errors[e] = TIME_CUT
+                continue
+            try:
+                screens[e] = screen(model, data, base, e, fast_omega, sens)
+            except SpinfitError:
+                screens[e] = None                   # no verdict from the screen: refit it
+            if overlap and passes(e):
+                futures[executor.submit(refit_job, *job(e))] = e
+            if progress is not None:
+                progress(Progress("screen", k + 1, len(effects), e, step))
+        wanted = [e for e in effects if passes(e)]
+        wanted.sort(key=lambda e: (screens[e] is not None, -(screens[e].explained if screens[e] else 0.0),
+                                   names.index(e)))
+        if max_refits is not None:
+            for e in wanted[max_refits:]:
+                errors[e] = refits_spent(max_refits)
+            wanted = wanted[:max_refits]
+        if overlap:
+            results = _collect(futures, wanted, deadline, progress, step)
+        else:
+            results = _run([job(e) for e in wanted], wanted, executor, deadline, progress, step, model)
+    finally:
+        for f in futures:
+            f.cancel()
     out = []
     for e in effects:
         cls = catalog.REGISTRY[e]
@@ -462,7 +486,14 @@ def refit_job(model: Model, data: FlightData, base: FitResult, effect: str, fast
         return str(exc)
 
 
-def _run(jobs, wanted, executor, deadline, progress, step) -> dict:
+def long_refit(model: Model, effect: str) -> bool:
+    """The refit of ``effect`` is one of the long ones: an instrument's dynamics or a delay (several
+    starts), or an effect that makes the model nonlinear (the nonlinear path's iterations)."""
+    return (catalog.REGISTRY[effect].stage in (Stage.DYNAMICS, Stage.DELAY)
+            or not model.with_effect(effect).linear)
+
+
+def _run(jobs, wanted, executor, deadline, progress, step, model) -> dict:
     """Each job's fit or error message by effect; those cut by the deadline get :data:`TIME_CUT`."""
     done: dict = {}
     total = len(jobs)
@@ -475,11 +506,22 @@ def _run(jobs, wanted, executor, deadline, progress, step) -> dict:
             if progress is not None:
                 progress(Progress("refit", len(done), total, e, step))
         return done
-    # the refits of several starts (instruments, delays) are the long ones: they go first, so
-    # that the workers finish together; the results do not depend on the order
-    order = sorted(range(len(jobs)), key=lambda i: catalog.REGISTRY[wanted[i]].stage not in
-                   (Stage.DYNAMICS, Stage.DELAY))
+    # the long refits go first, so that the workers finish together; the results do not depend
+    # on the order
+    order = sorted(range(len(jobs)), key=lambda i: not long_refit(model, wanted[i]))
     futures = {executor.submit(refit_job, *jobs[i]): wanted[i] for i in order}
+    try:
+        return _collect(futures, wanted, deadline, progress, step)
+    finally:
+        for f in futures:
+            f.cancel()
+
+
+def _collect(futures: dict, wanted, deadline, progress, step) -> dict:
+    """The results of the refits submitted, ``futures`` (future -> effect), by effect, as they
+    finish; those the deadline cuts get :data:`TIME_CUT`."""
+    done: dict = {}
+    total = len(futures)
     try:
         timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
         for f in as_completed(futures, timeout=timeout):
@@ -489,9 +531,6 @@ def _run(jobs, wanted, executor, deadline, progress, step) -> dict:
     except FuturesTimeout:
         for e in wanted:
             done.setdefault(e, TIME_CUT)
-    finally:
-        for f in futures:
-            f.cancel()
     return done
 
 
