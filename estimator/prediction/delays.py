@@ -31,15 +31,22 @@ def delayed_states(model, system, vals, M, rho, z, S, other, Q, t):
         M = np.concatenate((M[:1] - 0.5 * (M[1:2] - M[:1]), M))
         rho = np.concatenate((rho[:1], rho))
 
-    def tangent(c, b):
-        """``dM/dtheta @ b`` of the system at centre ``c`` (interval ``c - 1``)."""
+    def centred(c):
+        """What :func:`tangent` reads of the system at centres ``c``, gathered once: the Taylor
+        terms of one action apply it to a new ``b`` each, at the same centres."""
         if not extrapolated:
-            return system.dM_times(b, np.zeros_like(c))
-        out = system.dM_times(b, np.maximum(c - 1, 0))
+            return system.maps_at(np.zeros_like(c)), None, None
         first = c == 0
-        if first.any():
-            zero = np.zeros(int(first.sum()), dtype=int)
-            out[first] = 1.5 * out[first] - 0.5 * system.dM_times(b[first], zero + 1)
+        second = system.maps_at(np.ones(int(first.sum()), dtype=int)) if first.any() else None
+        return system.maps_at(np.maximum(c - 1, 0)), first, second
+
+    def tangent(at, b):
+        """``dM/dtheta @ b`` of the system at centre ``c`` (interval ``c - 1``), ``at`` its
+        :func:`centred`."""
+        maps, first, second = at
+        out = system.dM_times(b, at=maps)
+        if second is not None:
+            out[first] = 1.5 * out[first] - 0.5 * system.dM_times(b[first], at=second)
         return out
 
     for grp in GROUPS:
@@ -68,10 +75,17 @@ def delayed_states(model, system, vals, M, rho, z, S, other, Q, t):
 
             Mtau = Mq + tau0 * dMq_dtau          # d(Mq tau)/d tau
 
-            def dFd(b, idx, tau0=tau0, dtau=dtau, j=j, frac=frac, Mtau=Mtau):
-                jj = j if idx is None else j[idx]
+            gathered: dict = {}
+
+            def dFd(b, idx, tau0=tau0, dtau=dtau, j=j, frac=frac, Mtau=Mtau, gathered=gathered):
+                key = None if idx is None else idx.tobytes()
+                if key not in gathered:               # the same rows for every Taylor term
+                    jj = j if idx is None else j[idx]
+                    gathered.clear()
+                    gathered[key] = (centred(jj), centred(jj + 1))
+                below, above = gathered[key]
                 f = (frac if idx is None else frac[idx])[:, :, 0, None]
-                dMb = (1.0 - f) * tangent(jj, b) + f * tangent(jj + 1, b)
+                dMb = (1.0 - f) * tangent(below, b) + f * tangent(above, b)
                 Mb = ((Mtau if idx is None else Mtau[idx]) @ b[:, :, None])[:, :, 0]
                 return -(tau0 * dMb + Mb[:, :, None] * dtau[None, None, :])
 

@@ -197,7 +197,12 @@ class LinearSystem:
         self.C = C
         self._sample = (dHs, dhs)
 
-    def dM_times(self, Z: np.ndarray, index=None) -> np.ndarray:
+    def maps_at(self, index) -> tuple:
+        """The intervals' maps that :meth:`dM_times` reads, gathered for the intervals ``index``
+        once, for repeated products with the same intervals (its ``at``)."""
+        return tuple(None if a is None else a[index] for a in self._mid)
+
+    def dM_times(self, Z: np.ndarray, index=None, *, at: tuple | None = None) -> np.ndarray:
         """``[dM/dtheta_j @ Z[k]]`` for all j: shape ``(K, nz, Q)``.
 
         Parameters
@@ -205,10 +210,15 @@ class LinearSystem:
         Z : ndarray (K, nz)
         index : ndarray of int, optional
             Which intervals' ``M`` each row of ``Z`` belongs to (default: all).
+        at : tuple, optional
+            :meth:`maps_at` of those intervals, gathered already (``index`` is then not read).
         """
-        dA, db, H, h, dH, dh = self._mid
-        if index is not None:
-            dA, db, H, h, dH, dh = (None if a is None else a[index] for a in (dA, db, H, h, dH, dh))
+        if at is not None:
+            dA, db, H, h, dH, dh = at
+        elif index is not None:
+            dA, db, H, h, dH, dh = self.maps_at(index)
+        else:
+            dA, db, H, h, dH, dh = self._mid
         K = Z.shape[0]
         Q = self.Q
         out = np.zeros((K, self.layout.nz, Q))
