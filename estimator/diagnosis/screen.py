@@ -247,13 +247,19 @@ def _linearisation(model, bigger, data, base, params, own, sens):
     J = np.zeros(data.y.shape + (len(names),))
     mine = params.free_only(own)
     if bigger.linear:
-        p = predict(bigger, mine, data, jacobian=True)    # its outputs too: one evaluation, not two
-        y0 = p.y
+        # with its own parameters at zero the effect is absent exactly, and the outputs come with
+        # their sensitivities (one evaluation, not two); an instrument is absent only far above
+        # the motion, and its outputs are checked first
+        exact = not np.any(mine.vector())
+        p = predict(bigger, mine, data, jacobian=True) if exact else None
+        y0 = p.y if exact else predict(bigger, params, data, jacobian=False).y
         scale = np.max(np.abs(sens.y), axis=0) + 1e-300
         if np.max(np.abs(y0 - sens.y) / scale) > 1e-9:
             # not absent to rounding (an instrument far above the motion): the bigger model throughout
             p = predict(bigger, params, data, jacobian=True)
             return p.y, p.jac.copy()
+        if p is None:
+            p = predict(bigger, mine, data, jacobian=True)
         for k, n in enumerate(p.names):
             J[:, :, names.index(n)] = p.jac[:, :, k]
     else:
