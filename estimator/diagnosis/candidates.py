@@ -292,9 +292,14 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
             break                               # the start the screen pointed to: no other needed
     if best is None:
         raise SpinfitError(f"the model with {effect} could not be fitted")
+    # its outputs and Jacobian where the short fit ended serve the first step: it starts there
+    known = outputs = None
+    if best.handoff is not None and best.handoff.jacobian.serves(data, best.parameters):
+        known, outputs = best.handoff.jacobian, best.handoff.solution
     return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
                         warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
-                        newton_first=True, levenberg=True, coloured=False, guess=states)
+                        newton_first=True, levenberg=True, coloured=False, guess=states, known=known,
+                        outputs=outputs)
 
 
 SCREENED_COST = 0.25 * EQUIVALENT_LR
