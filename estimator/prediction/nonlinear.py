@@ -76,6 +76,7 @@ def trajectory(model, pset, data, theta, guess=None):
         z = guess.copy()
     k = N if guess is not None else min(N, max(64, N // 16))
     eye = np.eye(layout.nz)
+    previous = None                                    # the last change over the same front
     for _ in range(MAX_ITERATIONS):
         x_ref = z[:, :4].copy()
         x_ref[k:] = 0.0                                # beyond the converged front: linear part
@@ -89,12 +90,27 @@ def trajectory(model, pset, data, theta, guess=None):
         scale = max(float(np.max(np.abs(z_new[:k, :4]))), 1e-300)
         change = float(np.max(np.abs(z_new[:k, :4] - z[:k, :4]))) / scale
         z = z_new
-        if change < TOLERANCE:
+        if change < TOLERANCE or within(change, previous):
             if k == N:
                 return z
             k = min(N, 2 * k)
+            change = None
+        previous = change
     raise FitError(f"the nonlinear model's trajectory did not converge in {MAX_ITERATIONS} "
                    "Newton iterations; try a shorter span")
+
+
+def within(change: float, previous: float | None) -> bool:
+    """The iterate a Newton step of relative ``change`` reached lies within :data:`TOLERANCE`
+    of the converged trajectory: the steps contract by ``q = change / previous`` (the step
+    before, over the same front), and a contraction's iterate lies within ``q / (1 - q)`` of its
+    step from the fixed point (the a-posteriori bound).  Newton's steps contract quadratically,
+    so the bound usually spares the last step, one below the tolerance by orders of magnitude
+    that changes nothing (``1e-15`` after ``1e-10``)."""
+    if previous is None or previous <= 0.0:
+        return False
+    q = change / previous
+    return q < 0.5 and change * q / (1.0 - q) < TOLERANCE
 
 
 def refinement(model, pset, data, theta) -> int:
