@@ -12,8 +12,9 @@ So where the current fit missed the oscillation, each candidate is also fitted f
 frequency start (:func:`~estimator.fitting.start.frequency_guess`: ``Cma`` from the
 measured frequency, the state at rest, the damping at its default), and the fit with the
 higher likelihood is the candidate's, whether the screen passed it or not.  It costs one more
-fit a candidate, and only in that case.  Two kinds of candidate are left as they are: one that
-makes the model nonlinear (the cubic stiffness), and an instrument's dynamics or a delay.  From a
+fit a candidate, and only in that case.  The candidates whose refits are the long ones
+(:func:`~estimator.diagnosis.candidates.long_refit`) are left as they are: one that makes the
+model nonlinear (the cubic stiffness), and an instrument's dynamics or a delay.  From a
 cold start their fits cost tens of the others' (a delay's 10-20 s on 200 samples), and they lag
 the response the model has: neither imitates an offset.
 """
@@ -32,16 +33,10 @@ from ..fitting.checks import better_fit, missed_oscillation
 from ..fitting.output_error import parameters_for
 from ..fitting.result import FitResult
 from ..fitting.start import frequency_guess
-from ..model import effects as catalog
-from ..model.effects.base import Stage
 from ..model.model import Model
 from ..threads import single_blas_thread
-from .candidates import TIME_CUT, Candidate, ranked, scored, untried
+from .candidates import TIME_CUT, Candidate, long_refit, ranked, scored, untried
 from .progress import Progress
-
-SHAPING = (Stage.DYNAMICS, Stage.DELAY)
-"""The stages of the candidates that shape the response (left out here)."""
-
 
 @single_blas_thread
 def fresh_fit(model: Model, data: FlightData, base: FitResult, effect: str,
@@ -92,8 +87,7 @@ def afresh(model: Model, data: FlightData, base: FitResult, cands: tuple[Candida
     """
     if not missed_oscillation(base, data):
         return cands
-    todo = [c for c in cands if not untried(c) and catalog.REGISTRY[c.effect].stage not in SHAPING
-            and model.with_effect(c.effect).linear]
+    todo = [c for c in cands if not untried(c) and not long_refit(model, c.effect)]
     jobs = [(model, data, base, c.effect, c.result or base) for c in todo]
     fresh: dict = {}
     if executor is None:

@@ -124,13 +124,8 @@ def derivatives(result: FitResult, data: FlightData) -> dict:
     ``M_alpha = qbar S d Cma / I``, ``M_q = qbar S d^2 Cmq / (2 V I)``,
     ``Z_alpha = qbar S Cza / m``: what the data identify whatever the vehicle constants.
     """
-    veh = data.vehicle
-    qbar, V = float(np.mean(data.qbar)), float(np.mean(data.V))
-    scale = {"Cma": ("M_alpha", qbar * veh.ref_area * veh.diameter / veh.inertia_lateral),
-             "Cmq": ("M_q", qbar * veh.ref_area * veh.diameter ** 2 / (2 * V * veh.inertia_lateral)),
-             "Cza": ("Z_alpha", qbar * veh.ref_area / veh.mass)}
     out = {}
-    for name, (what, k) in scale.items():
+    for name, (what, k) in _scales(data).items():
         if name in result.parameters:
             s = result.sigma(name)
             out[what] = (k * result.value(name), None if s is None else abs(k) * s)
@@ -138,6 +133,15 @@ def derivatives(result: FitResult, data: FlightData) -> dict:
     if decay is not None:
         out["decay"] = decay
     return out
+
+
+def _scales(data: FlightData) -> dict:
+    """Coefficient -> (dimensional derivative, its factor) at the span's mean conditions."""
+    veh = data.vehicle
+    qbar, V = float(np.mean(data.qbar)), float(np.mean(data.V))
+    return {"Cma": ("M_alpha", qbar * veh.ref_area * veh.diameter / veh.inertia_lateral),
+            "Cmq": ("M_q", qbar * veh.ref_area * veh.diameter ** 2 / (2 * V * veh.inertia_lateral)),
+            "Cza": ("Z_alpha", qbar * veh.ref_area / veh.mass)}
 
 
 def mode_decay(result: FitResult, data: FlightData) -> tuple[float, float | None] | None:
@@ -164,10 +168,8 @@ def mode_decay(result: FitResult, data: FlightData) -> tuple[float, float | None
     """
     if "Cmq" not in result.parameters or "Cza" not in result.parameters:
         return None
-    veh = data.vehicle
-    qbar, V = float(np.mean(data.qbar)), float(np.mean(data.V))
-    k = {"Cmq": -qbar * veh.ref_area * veh.diameter ** 2 / (4 * V * veh.inertia_lateral),
-         "Cza": -qbar * veh.ref_area / (2 * veh.mass * V)}
+    scale, V = _scales(data), float(np.mean(data.V))
+    k = {"Cmq": -0.5 * scale["Cmq"][1], "Cza": -0.5 * scale["Cza"][1] / V}      # -(M_q + Z_alpha / V) / 2
     value = sum(k[n] * result.value(n) for n in k)
     free = result.free_names
     at = [free.index(n) for n in k if n in free]
