@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import machine  # noqa: E402  (first: it sets OPENBLAS_NUM_THREADS)
 import numpy as np  # noqa: E402
 
-from scipy import signal  # noqa: E402
+from scipy import integrate, signal  # noqa: E402
 
 from estimator import FlightData, Model, fit, history  # noqa: E402
 from estimator.decimation import decimated  # noqa: E402
@@ -149,7 +149,7 @@ def steadiness(t, p, q, r, fs, runs=4000, seed=0) -> None:
     stationary randomly driven oscillator (one arm at 0.9 Hz, white complex forcing) at several
     net decay rates: the median over ``runs`` runs, and the fraction as steady as the log.
     """
-    roll = np.concatenate(([0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) / fs)))
+    roll = integrate.cumulative_trapezoid(p, dx=1.0 / fs, initial=0.0)
     xi = (q + 1j * r) * np.exp(1j * roll)
     sos = signal.butter(2, [0.3, 4.0], btype="band", fs=fs, output="sos")
     xi = signal.sosfiltfilt(sos, xi.real) + 1j * signal.sosfiltfilt(sos, xi.imag)
