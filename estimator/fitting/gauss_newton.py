@@ -28,6 +28,18 @@ its Jacobian; only ``MAX_REJECTED`` rejections in a row end the iterations.  The
 convergence test is that of the undamped step.  A fit far from the solution with large
 residuals (a candidate effect added to a model that misses it) then converges
 where the plain steps overshoot, without handing over to ``least_squares``.
+
+With ``levenberg=True`` a step longer than ``CHORD`` sigmas from a fresh Jacobian
+also takes its geodesic acceleration (Transtrum and Sethna 2012): the step ``v``
+is the first-order term of a path that follows the curved valley of a poorly
+determined combination of parameters (the initial pitch rate against the
+lift slope, on a model that misses an effect), and the residuals' second
+derivative along ``v``, from one evaluation without the Jacobian a tenth of
+the way along it, gives the second-order term, ``v + a / 2``.  Where the plain
+step left the valley and was rejected, or crawled along it damped one step
+per Jacobian, it then follows the valley in fewer Jacobians (the diagnosis's
+refits: ``benchmarks/README.md``, section 6).  A probe costs a fraction of an
+evaluation with the Jacobian and does not count against ``max_evaluations``.
 """
 
 from __future__ import annotations
@@ -63,6 +75,17 @@ is kept wherever its bend shows that it serves.)"""
 MAX_REJECTED = 4
 """Rejected (uphill) steps before giving up; each one raises the damping tenfold.  (With
 ``levenberg=True``: rejections in a row.)"""
+
+GEODESIC_PROBE = 0.1
+"""With ``levenberg=True``: the fraction of a step at which the residuals are evaluated for its
+geodesic acceleration (the finite difference of their second derivative along it)."""
+
+GEODESIC_RATIO = 0.75
+"""With ``levenberg=True``: the longest geodesic acceleration, relative to its step (both with
+unit columns), that the step takes; a longer one says the step reaches too far to be corrected,
+and the step is taken as it was.  (Transtrum and Sethna reject such a step and raise the
+damping: on a sum of two decays that cost up to 3 Jacobians more a fit, where the step as it
+was never cost one more.)"""
 
 MIN_DAMPING = 1e-3
 """The damping of the first damped step, relative to the squared singular values of the
@@ -133,6 +156,31 @@ def _step(r, J, damping, parts):
     return step, np.sqrt(var * scale)
 
 
+def _accelerated(evaluate, x, r, J, step, damping, parts, lo, hi):
+    """``step`` with its geodesic acceleration (module docstring), and the evaluations it took.
+
+    The residuals' second derivative along the step, ``r_vv``, by a finite difference over
+    :data:`GEODESIC_PROBE` of it, gives the acceleration ``a`` as the step's own equations
+    give the step (``r_vv`` for ``r``); the step becomes ``v + a / 2``.  Where ``a`` is longer
+    than :data:`GEODESIC_RATIO` of ``v`` (both with unit columns) the step reaches too far for
+    its second-order term to be small, and is left as it was, as it is where the probe would
+    leave the bounds or the model overflows there.
+    """
+    probe = x + GEODESIC_PROBE * step
+    if np.any(probe < lo) or np.any(probe > hi):
+        return step, 0
+    r_h = evaluate(probe, False)[0]
+    if not np.all(np.isfinite(r_h)):
+        return step, 1
+    h = GEODESIC_PROBE
+    r_vv = (2.0 / h) * ((r_h - r) / h - J @ step)
+    a, _ = _step(r_vv, J, damping, parts)
+    d = parts[0]
+    if np.linalg.norm(a * d) > GEODESIC_RATIO * np.linalg.norm(step * d):
+        return step, 1
+    return step + 0.5 * a, 1
+
+
 def inside(x, lo, hi):
     """``x`` clipped to ``[lo, hi]``, a ``1e-10`` of their span inside (infinite bounds: of 1)."""
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
@@ -159,7 +207,8 @@ def _bounded(r, J, damping, parts, step, x, lo, hi):
 
 def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
                  max_evaluations: int = 12, step_tol: float = STEP_TOL,
-                 jacobian_at: np.ndarray | None = None, levenberg: bool = False) -> GaussNewtonResult:
+                 jacobian_at: np.ndarray | None = None, levenberg: bool = False,
+                 geodesic: bool = True) -> GaussNewtonResult:
     """Minimise ``0.5 |r(x)|^2`` from a start near the solution.
 
     A step that ends within ``CHORD`` sigmas of where the Jacobian was
@@ -186,6 +235,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         Bounds; a step that would cross one ends the iterations unconverged (with
         ``levenberg``: is cut back to it).
     max_evaluations : int
+        Model evaluations, the geodesic probes (with ``levenberg``) not counted.
     step_tol : float
         Convergence: every component of the next step below ``step_tol``
         times that parameter's sigma.
@@ -196,6 +246,8 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
     levenberg : bool
         Keep and adapt the damping after a rejected step, and hold at a bound the parameters
         a step would push beyond it, instead of ending (module docstring).
+    geodesic : bool
+        With ``levenberg``: the long steps take their geodesic acceleration (module docstring).
 
     Returns
     -------
@@ -213,6 +265,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         return GaussNewtonResult(x, np.inf, False, 1, njev, "the model is not finite at the start", x_J)
     cost = 0.5 * float(r @ r)
     nfev, damping, rejected, chords = 1, 0.0, 0, 0
+    probes = 0     # levenberg: the evaluations of geodesic probes (residuals only), not limited
     stale, missed = False, False   # levenberg: the Jacobian is not at x; the last trial was rejected
     # the Jacobian's relative change over the chord steps, as their residuals show it (a
     # Jacobian from elsewhere is not trusted until a chord step has measured it)
@@ -236,7 +289,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
         if small and reached:
             return GaussNewtonResult(x, cost, True, nfev, njev,
                                      f"the next step is below {step_tol:g} of every sigma", x_J)
-        if nfev >= max_evaluations:
+        if nfev - probes >= max_evaluations:
             return GaussNewtonResult(x, cost, False, nfev, njev, "evaluation limit reached", x_J)
         near = np.all(np.abs(x - x_J) <= CHORD * sigma)
         if x_J is not x and (small or chords >= MAX_CHORDS or damping or not near or stale):
@@ -245,6 +298,10 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
             nfev += 1
             njev += 1
             continue
+        if levenberg and geodesic and x_J is x and not np.all(np.abs(step) <= CHORD * sigma):
+            step, probed = _accelerated(evaluate, x, r, J, step, damping, parts[1], lo, hi)
+            nfev += probed
+            probes += probed
         trial = x + step
         if np.any(trial < lo) or np.any(trial > hi):
             if not levenberg:

@@ -189,3 +189,38 @@ def test_with_damped_steps_a_parameter_pushed_across_its_bound_is_held_there():
     sigma = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
     assert np.all(np.abs(out.x[[0, 2]] - ref.x[[0, 2]]) <= STEP_TOL * sigma)
     assert np.all((out.x >= lo) & (out.x <= hi))
+
+
+def _two_decays(seed):
+    """A sum of two decays, whose rates trade against each other along a curved valley."""
+    t = np.linspace(0.0, 5.0, 200)
+
+    def model(x):
+        return x[0] * np.exp(-x[1] * t) + x[2] * np.exp(-x[3] * t)
+
+    y = model(np.array([1.0, 1.0, 1.0, 3.0])) + 0.01 * np.random.default_rng(seed).normal(size=t.size)
+
+    def evaluate(x, jacobian):
+        e1, e2 = np.exp(-x[1] * t), np.exp(-x[3] * t)
+        J = np.column_stack((e1, -x[0] * t * e1, e2, -x[2] * t * e2)) / 0.01
+        return (model(x) - y) / 0.01, J if jacobian else None
+
+    return evaluate
+
+
+def test_geodesic_acceleration_follows_a_curved_valley_in_no_more_jacobians():
+    inf = np.full(4, np.inf)
+    fewer = 0
+    for seed in range(3):
+        evaluate = _two_decays(seed)
+        for start in ([1.5, 0.5, 0.5, 5.0], [1.2, 0.8, 1.0, 1.5]):
+            start = np.array(start)
+            plain = gauss_newton(evaluate, start, -inf, inf, levenberg=True, geodesic=False, max_evaluations=50)
+            fast = gauss_newton(evaluate, start, -inf, inf, levenberg=True, max_evaluations=50)
+            assert plain.converged and fast.converged, (plain.message, fast.message)
+            J = evaluate(plain.x, True)[1]
+            sigma = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+            assert np.all(np.abs(fast.x - plain.x) <= 2 * STEP_TOL * sigma), (fast.x - plain.x) / sigma
+            assert fast.njev <= plain.njev, (seed, start, fast.njev, plain.njev)
+            fewer += fast.njev < plain.njev
+    assert fewer >= 2                                # where the valley bends, it saves Jacobians
