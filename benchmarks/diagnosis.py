@@ -9,7 +9,9 @@ Figures (wall seconds, median of ``--repeat`` runs, with the spread):
    ``--workers 1``.
 2. In-process, on the first 0.5 s of the long flight with the base model: one ``fit``; one
    ``diagnose`` of that fit (refits in this process, and in a warm pool of two worker
-   processes); the ratios; what the screen spared (candidates refitted of those tried).
+   processes), each timed beside a fit of its own in turn; the median of those pairs' ratios
+   (the machine's speed moves between runs more than between a fit and the diagnosis after
+   it); what the screen spared (candidates refitted of those tried).
 3. ``GET /diagnosis`` on a 0.5 s window of ``spinfit serve --replay`` (the service as a user
    starts it), for the base model and for the model the --auto example ends with; then how
    long ``SIGINT`` takes to stop that service while a diagnosis is running.
@@ -63,43 +65,51 @@ def whole_process(repeat: int) -> None:
 
 
 def in_process(repeat: int) -> None:
+    """Each diagnosis is timed beside a fit of its own, in turn, so that both see the machine
+    at the same speed; the ratio is the median of those pairs' ratios."""
     from estimator import Model, diagnose, fit
     data = long_flight().flight_data(None, None, 0.5)
     model = Model(())
-    fits, fit_cpu = [], []
-    for _ in range(repeat):
-        c, t = time.process_time(), time.perf_counter()
-        result = fit(model, data)
-        fits.append(time.perf_counter() - t)
-        fit_cpu.append(time.process_time() - c)
-    f = statistics.median(fits)
-    print(f"fit, base model, 0.5 s window ({data.n} samples): {spread(fits)}, "
-          f"CPU {statistics.median(fit_cpu):.2f} s")
-    for name, pool in (("refits in this process", None), ("refits in 2 worker processes", "pool")):
-        executor = ProcessPoolExecutor(2) if pool else None
-        if executor is not None:                      # warm: the workers started and imported
-            list(executor.map(abs, [1, 2]))
-        walls, cpus = [], []
+    result = fit(model, data)
+    diagnose(model, data, result=result)            # warm: what the first call loads or caches
+    executor = ProcessPoolExecutor(2)
+    list(executor.map(abs, [1, 2]))                  # warm: the workers started and imported
+    runs = {"fit": [], "in this process": [], "in 2 worker processes": []}
+    ratios = {"in this process": [], "in 2 worker processes": []}
+    cpu = {k: [] for k in runs}
+    try:
         for _ in range(repeat):
             c, t = time.process_time(), time.perf_counter()
-            d = diagnose(model, data, result=result, executor=executor)
-            walls.append(time.perf_counter() - t)
-            cpus.append(time.process_time() - c)
-        if executor is not None:
-            executor.shutdown()
-        tried = len(d.candidates)
-        refitted = sum(c.refitted for c in d.candidates)
-        w = statistics.median(walls)
-        print(f"diagnose of that fit, {name}: {spread(walls)} = {w / f:.1f} x the fit "
-              f"(CPU in this process {statistics.median(cpus):.2f} s); {refitted} of {tried} candidates "
-              f"refitted, best {d.best.effect if d.best else None}")
+            fit(model, data)
+            f = time.perf_counter() - t
+            runs["fit"].append(f)
+            cpu["fit"].append(time.process_time() - c)
+            for name, pool in (("in this process", None), ("in 2 worker processes", executor)):
+                c, t = time.process_time(), time.perf_counter()
+                d = diagnose(model, data, result=result, executor=pool)
+                w = time.perf_counter() - t
+                runs[name].append(w)
+                cpu[name].append(time.process_time() - c)
+                ratios[name].append(w / f)
+    finally:
+        executor.shutdown()
+    print(f"fit, base model, 0.5 s window ({data.n} samples): {spread(runs['fit'])}, "
+          f"CPU {statistics.median(cpu['fit']):.2f} s")
+    tried = len(d.candidates)
+    refitted = sum(c.refitted for c in d.candidates)
+    for name in ratios:
+        r = ratios[name]
+        print(f"diagnose of that fit, refits {name}: {spread(runs[name])}; against the fit beside it "
+              f"{statistics.median(r):.1f} x (min {min(r):.1f}, max {max(r):.1f}) (CPU in this process "
+              f"{statistics.median(cpu[name]):.2f} s); {refitted} of {tried} candidates refitted, "
+              f"best {d.best.effect if d.best else None}")
     walls = []
     for _ in range(repeat):
         t = time.perf_counter()
         diagnose(model, data)
         walls.append(time.perf_counter() - t)
     print(f"diagnose with its own fit, refits in this process: {spread(walls)} = "
-          f"{statistics.median(walls) / f:.1f} x the fit")
+          f"{statistics.median(walls) / statistics.median(runs['fit']):.1f} x the median fit")
     final = Model(tuple(FINAL.split(",")))
     good = fit(final, data)
     walls = []
