@@ -84,8 +84,8 @@ GEODESIC_RATIO = 0.75
 """With ``levenberg=True``: the longest geodesic acceleration, relative to its step (both with
 unit columns), that the step takes; a longer one says the step reaches too far to be corrected,
 and the step is taken as it was.  (Transtrum and Sethna reject such a step and raise the
-damping: on a sum of two decays that cost up to 3 Jacobians more a fit, where the step as it
-was never cost one more.)"""
+damping, which cost Jacobians here where keeping the step did not: ``benchmarks/README.md``,
+section 6.)"""
 
 MIN_DAMPING = 1e-3
 """The damping of the first damped step, relative to the squared singular values of the
