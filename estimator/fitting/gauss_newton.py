@@ -156,25 +156,52 @@ def _step(r, J, damping, parts):
     return step, np.sqrt(var * scale)
 
 
-def _accelerated(evaluate, x, r, J, step, damping, parts, lo, hi):
+def accelerated(evaluate, x, r, J, step, damping, parts, lo, hi):
     """``step`` with its geodesic acceleration (module docstring), and the evaluations it took.
 
     The residuals' second derivative along the step, ``r_vv``, by a finite difference over
     :data:`GEODESIC_PROBE` of it, gives the acceleration ``a`` as the step's own equations
-    give the step (``r_vv`` for ``r``); the step becomes ``v + a / 2``.  Where ``a`` is longer
-    than :data:`GEODESIC_RATIO` of ``v`` (both with unit columns) the step reaches too far for
-    its second-order term to be small, and is left as it was, as it is where the probe would
-    leave the bounds or the model overflows there.
+    give the step (``r_vv`` for ``r``), the parameters the step holds at a bound (a zero
+    component: :func:`_bounded`) held there too; the step becomes ``v + a / 2``.  Where ``a``
+    is longer than :data:`GEODESIC_RATIO` of ``v`` (both with unit columns) the step reaches
+    too far for its second-order term to be small, and is left as it was, as it is where the
+    probe would leave the bounds or the model overflows there.
+
+    Parameters
+    ----------
+    evaluate : callable
+        As :func:`gauss_newton` takes it; called once, without the Jacobian, at the probe.
+    x, r, J : ndarray
+        The point, its residuals and its Jacobian.
+    step : ndarray
+        The step ``v`` from ``x`` (zero where a parameter is held at its bound).
+    damping : float
+        The step's Levenberg-Marquardt damping.
+    parts : tuple
+        :func:`decompose` of ``J``.
+    lo, hi : ndarray
+        The bounds.
+
+    Returns
+    -------
+    step : ndarray
+    evaluations : int
+        0 or 1.
     """
     probe = x + GEODESIC_PROBE * step
-    if np.any(probe < lo) or np.any(probe > hi):
+    free = step != 0.0                # the parameters the active set holds at a bound stay there
+    if not free.any() or np.any(probe < lo) or np.any(probe > hi):
         return step, 0
     r_h = evaluate(probe, False)[0]
     if not np.all(np.isfinite(r_h)):
         return step, 1
     h = GEODESIC_PROBE
     r_vv = (2.0 / h) * ((r_h - r) / h - J @ step)
-    a, _ = _step(r_vv, J, damping, parts)
+    a = np.zeros_like(step)
+    if free.all():
+        a, _ = _step(r_vv, J, damping, parts)
+    else:
+        a[free], _ = _step(r_vv, J[:, free], damping, decompose(J[:, free]))
     d = parts[0]
     if np.linalg.norm(a * d) > GEODESIC_RATIO * np.linalg.norm(step * d):
         return step, 1
@@ -299,7 +326,7 @@ def gauss_newton(evaluate: Callable, x0: np.ndarray, lo: np.ndarray, hi: np.ndar
             njev += 1
             continue
         if levenberg and geodesic and x_J is x and not np.all(np.abs(step) <= CHORD * sigma):
-            step, probed = _accelerated(evaluate, x, r, J, step, damping, parts[1], lo, hi)
+            step, probed = accelerated(evaluate, x, r, J, step, damping, parts[1], lo, hi)
             nfev += probed
             probes += probed
         trial = x + step

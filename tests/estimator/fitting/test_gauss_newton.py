@@ -8,7 +8,7 @@ from helpers import table1_flight
 from scipy.optimize import least_squares
 
 from estimator.data import FlightData
-from estimator.fitting.gauss_newton import REACH, STEP_TOL, gauss_newton
+from estimator.fitting.gauss_newton import REACH, STEP_TOL, accelerated, decompose, gauss_newton
 from estimator.fitting.output_error import refit
 from service.table1 import fit_case, load_table1
 
@@ -224,3 +224,24 @@ def test_geodesic_acceleration_follows_a_curved_valley_in_no_more_jacobians():
             assert fast.njev <= plain.njev, (seed, start, fast.njev, plain.njev)
             fewer += fast.njev < plain.njev
     assert fewer >= 2                                # where the valley bends, it saves Jacobians
+
+
+def test_the_geodesic_acceleration_is_the_residuals_second_derivative_through_the_normal_equations():
+    evaluate = _two_decays(0)
+    x = np.array([1.2, 0.8, 1.0, 2.5])
+    r, J = evaluate(x, True)
+    v = np.array([0.02, 0.03, -0.02, 0.05])
+    t = np.linspace(0.0, 5.0, 200)
+    r_vv = np.zeros_like(r)                           # v^T (d2 r / dx2) v, by hand
+    for a_, k_, va, vk in ((x[0], x[1], v[0], v[1]), (x[2], x[3], v[2], v[3])):
+        e = np.exp(-k_ * t)
+        r_vv += (-2.0 * va * vk * t * e + vk * vk * a_ * t * t * e) / 0.01
+    a = -np.linalg.solve(J.T @ J, J.T @ r_vv)
+    inf = np.full(4, np.inf)
+    out, probes = accelerated(evaluate, x, r, J, v, 0.0, decompose(J), -inf, inf)
+    assert probes == 1
+    np.testing.assert_allclose(out - v, 0.5 * a, rtol=0.02, atol=1e-6 * np.abs(a).max())
+    held = v.copy()
+    held[0] = 0.0                                     # held at a bound by the active set: it stays
+    out, _ = accelerated(evaluate, x, r, J, held, 0.0, decompose(J), -inf, inf)
+    assert out[0] == 0.0 and not np.allclose(out[1:], held[1:])
