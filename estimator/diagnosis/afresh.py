@@ -28,14 +28,13 @@ from dataclasses import replace
 
 from ..data import FlightData
 from ..errors import SpinfitError
-from ..fitting import solver
 from ..fitting.checks import better_fit, missed_oscillation
 from ..fitting.output_error import parameters_for
 from ..fitting.result import FitResult
 from ..fitting.start import frequency_guess
 from ..model.model import Model
 from ..threads import single_blas_thread
-from .candidates import TIME_CUT, Candidate, long_refit, ranked, scored, untried
+from .candidates import TIME_CUT, Candidate, fit_candidate, long_refit, ranked, scored, untried
 from .progress import Progress
 
 @single_blas_thread
@@ -57,14 +56,12 @@ def fresh_fit(model: Model, data: FlightData, base: FitResult, effect: str,
         return None
     sigma = [c.sigma for c in base.channels.values()]
     try:
-        short = solver.solve(bigger, data, params.with_values(params.clipped(guess)), max_passes=1,
-                             max_evaluations=25, tol=1e-7, sigma=sigma, newton_first=True, levenberg=True,
-                             coloured=False)
+        short = fit_candidate(bigger, data, params.with_values(params.clipped(guess)), sigma, max_passes=1,
+                              max_evaluations=25, tol=1e-7)
         if not short.converged or (rival is not None and better_fit(rival, short) is rival):
             return None
-        r = solver.solve(bigger, data, short.parameters, max_passes=3, max_evaluations=100, tol=1e-7,
-                         sigma=[c.sigma for c in short.channels.values()], newton_first=True, levenberg=True,
-                         coloured=False)
+        r = fit_candidate(bigger, data, short.parameters, [c.sigma for c in short.channels.values()],
+                          after=short, max_passes=3, max_evaluations=100, tol=1e-7)
     except SpinfitError:
         return None
     return r if r.converged and (rival is None or better_fit(rival, r) is r) else None

@@ -267,9 +267,9 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     shaping = catalog.REGISTRY[effect].stage in (Stage.DYNAMICS, Stage.DELAY)
     if start is not None and start.start and not shaping:
         try:
-            r = solver.solve(bigger, data, params.with_values(params.clipped(start.start)),
-                             max_passes=max_passes + 1, sigma=[c.sigma for c in base.channels.values()],
-                             newton_first=True, levenberg=True, coloured=False, guess=states)
+            r = fit_candidate(bigger, data, params.with_values(params.clipped(start.start)),
+                              [c.sigma for c in base.channels.values()], max_passes=max_passes + 1,
+                              guess=states)
             if r.converged:
                 return r
         except SpinfitError:
@@ -282,8 +282,8 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
     for values in starts:
         try:
             p = params.with_values(params.clipped(values)) if values else params
-            r = solver.solve(bigger, data, p, max_passes=1, max_evaluations=25 if len(starts) > 1 else 100,
-                             tol=1e-7, sigma=sigma, newton_first=True, levenberg=True, coloured=False, guess=states)
+            r = fit_candidate(bigger, data, p, sigma, max_passes=1,
+                              max_evaluations=25 if len(starts) > 1 else 100, tol=1e-7, guess=states)
         except SpinfitError:
             continue
         if best is None or r.cost < best.cost:
@@ -292,14 +292,25 @@ def try_effect(model: Model, data: FlightData, base: FitResult, effect: str,
             break                               # the start the screen pointed to: no other needed
     if best is None:
         raise SpinfitError(f"the model with {effect} could not be fitted")
-    # its outputs and Jacobian where the short fit ended serve the first step: it starts there
-    known = outputs = None
-    if best.handoff is not None and best.handoff.jacobian.serves(data, best.parameters):
-        known, outputs = best.handoff.jacobian, best.handoff.solution
-    return solver.solve(bigger, data, best.parameters, max_passes=max_passes, max_evaluations=100,
-                        warnings=best.warnings, tol=1e-7, sigma=[c.sigma for c in best.channels.values()],
-                        newton_first=True, levenberg=True, coloured=False, guess=states, known=known,
-                        outputs=outputs)
+    return fit_candidate(bigger, data, best.parameters, [c.sigma for c in best.channels.values()], after=best,
+                         max_passes=max_passes, max_evaluations=100, warnings=best.warnings, tol=1e-7,
+                         guess=states)
+
+
+def fit_candidate(bigger: Model, data: FlightData, params, sigma, *, after: FitResult | None = None,
+                  **options) -> FitResult:
+    """One fit of a candidate's model as the diagnosis fits them: Gauss-Newton steps first,
+    damped and held at the bounds where they overshoot (``levenberg``), the noise passes from
+    ``sigma``, and no coloured covariance (a candidate is judged by its cost and white sigmas).
+
+    ``after``: the short fit this one continues, ``params`` its solution; its outputs and
+    Jacobian where it ended serve the first step.  ``options`` go to
+    :func:`~estimator.fitting.solver.solve`.
+    """
+    if after is not None and after.handoff is not None and after.handoff.jacobian.serves(data, params):
+        options.update(known=after.handoff.jacobian, outputs=after.handoff.solution)
+    return solver.solve(bigger, data, params, sigma=sigma, newton_first=True, levenberg=True, coloured=False,
+                        **options)
 
 
 SCREENED_COST = 0.25 * EQUIVALENT_LR
