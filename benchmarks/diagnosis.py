@@ -191,6 +191,8 @@ def main() -> None:
     ap.add_argument("--skip-auto", action="store_true")
     ap.add_argument("--skip-service", action="store_true")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error(f"--repeat must be at least 1, not {args.repeat}")
     print(machine(), f"load average {os.getloadavg()[0]:.1f}")
     if not args.skip_auto:
         whole_process(args.repeat)
